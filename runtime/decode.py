@@ -1,0 +1,67 @@
+"""The one affordance decoder: attention logits + distance maps -> complete affordances.
+
+Both evaluation (train/evaluate) and the robot's runtime call `decode`, so what is scored
+is exactly what is driven.  Per class k: probability = sigmoid(max over the attention map)
+(global max pooling, as in training); the class exists if probability >= threshold; the
+attention centre is the argmax cell; the distance is read from the distance map at the
+column of the standard view centred on that attention centre (last row: the view reaches
+the image bottom).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .layout import ModelLayout
+
+
+@dataclass(frozen=True)
+class Affordance:
+    direction: str
+    exists: bool
+    probability: float
+    u: float  # attention centre, pixels of the model's input image
+    v: float
+    cell: tuple  # (row, col) of the attention argmax
+    distance_m: float
+
+
+def _sigmoid(x):
+    return 1.0 / (1.0 + np.exp(-x))
+
+
+def distance_column(u: float, layout: ModelLayout, n_cols: int) -> int:
+    """Column of the distance map for a standard view horizontally centred at pixel u."""
+    d = layout.distance
+    return int(np.clip(np.round((u - d.window[1] / 2.0) / d.stride), 0, n_cols - 1))
+
+
+def decode(attention: np.ndarray, distance: np.ndarray, layout: ModelLayout, threshold: float | None = None):
+    """Decode one image.
+
+    attention: (K, H, W) logits; distance: (K, Hd, Wd) metres (a batch axis of 1 is dropped).
+    Returns a list of K Affordance, in layout.classes order.
+    """
+    attention = np.asarray(attention, dtype=np.float32)
+    distance = np.asarray(distance, dtype=np.float32)
+    if attention.ndim == 4:
+        attention = attention[0]
+    if distance.ndim == 4:
+        distance = distance[0]
+    k = len(layout.classes)
+    if attention.shape[0] != k or distance.shape[0] != k:
+        raise ValueError(f"model outputs have {attention.shape[0]}/{distance.shape[0]} channels, "
+                         f"metadata lists {k} classes")
+    thr = layout.threshold if threshold is None else threshold
+    a, out = layout.attention, []
+    flat = attention.reshape(k, -1)  # (K, H*W)
+    best = flat.argmax(axis=1)
+    for c, name in enumerate(layout.classes):
+        i, j = divmod(int(best[c]), attention.shape[2])
+        p = float(_sigmoid(flat[c, best[c]]))
+        u, v = j * a.stride + a.offset, i * a.stride + a.offset
+        col = distance_column(u, layout, distance.shape[2])
+        dist = float(np.clip(distance[c, -1, col], 0.0, layout.max_distance_m))
+        out.append(Affordance(name, p >= thr, p, float(u), float(v), (i, j), dist))
+    return out

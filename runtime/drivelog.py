@@ -1,0 +1,335 @@
+"""Read, write and validate drive logs (docs/drive-log.md, ../shared/specs/drive-log.md).
+
+A drive log is a folder: camera.yaml, poses.txt (TUM), images.txt ("timestamp path"),
+images/, and optionally truth.jsonl and meta.yaml.  Reading is strict: every problem raises
+DriveLogError naming the file and line.  Writing goes through a temporary name and a rename,
+so a killed writer never leaves a half-written file under the real name.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from .camera import Camera, quat_to_matrix
+from .errors import DriveLogError
+
+QUAT_TOLERANCE = 1e-3  # |‖q‖ - 1| allowed before a quaternion is called non-unit
+
+
+# --- atomic writes ------------------------------------------------------------------------
+def atomic_write_text(path, text: str) -> None:
+    """Write text to path via a temporary file in the same folder and os.replace."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+# --- poses --------------------------------------------------------------------------------
+@dataclass
+class Poses:
+    """A trajectory: t (N,), p (N, 3) metres, q (N, 4) unit quaternions (x, y, z, w)."""
+
+    t: np.ndarray
+    p: np.ndarray
+    q: np.ndarray
+
+    def __len__(self):
+        return len(self.t)
+
+    def interpolate(self, times):
+        """Poses at `times`: linear in position, slerp in rotation.
+
+        Returns (p (M, 3), q (M, 4), valid (M,)); times outside the trajectory's span are
+        invalid and get NaN.
+        """
+        times = np.atleast_1d(np.asarray(times, dtype=float))
+        valid = (times >= self.t[0]) & (times <= self.t[-1])
+        i1 = np.clip(np.searchsorted(self.t, times, side="right"), 1, len(self.t) - 1)
+        i0 = i1 - 1
+        span = self.t[i1] - self.t[i0]
+        a = np.clip((times - self.t[i0]) / np.where(span > 0, span, 1.0), 0.0, 1.0)
+        p = self.p[i0] + (self.p[i1] - self.p[i0]) * a[:, None]
+        q = slerp(self.q[i0], self.q[i1], a)
+        p[~valid] = np.nan
+        q[~valid] = np.nan
+        return p, q, valid
+
+    def yaw(self) -> np.ndarray:
+        r = quat_to_matrix(self.q)
+        return np.arctan2(r[:, 1, 0], r[:, 0, 0])
+
+
+def slerp(q0: np.ndarray, q1: np.ndarray, a: np.ndarray) -> np.ndarray:
+    """Spherical linear interpolation between (N, 4) quaternions at fractions a (N,)."""
+    q0 = np.atleast_2d(q0).astype(float)
+    q1 = np.atleast_2d(q1).astype(float).copy()
+    dot = np.sum(q0 * q1, axis=1)
+    q1[dot < 0] *= -1  # take the short way round
+    dot = np.abs(dot)
+    a = np.asarray(a, dtype=float)[:, None]
+    theta = np.arccos(np.clip(dot, -1.0, 1.0))[:, None]
+    sin_t = np.sin(theta)
+    near = sin_t[:, 0] < 1e-6
+    w0 = np.where(near[:, None], 1 - a, np.sin((1 - a) * theta) / np.where(near[:, None], 1, sin_t))
+    w1 = np.where(near[:, None], a, np.sin(a * theta) / np.where(near[:, None], 1, sin_t))
+    out = w0 * q0 + w1 * q1
+    return out / np.linalg.norm(out, axis=1, keepdims=True)
+
+
+# --- parsing helpers ----------------------------------------------------------------------
+def _data_lines(path: Path):
+    """(line number, stripped text) for every non-blank, non-comment line."""
+    if not path.is_file():
+        raise DriveLogError(path, "missing file")
+    with open(path) as f:
+        for n, raw in enumerate(f, start=1):
+            s = raw.strip()
+            if s and not s.startswith("#"):
+                yield n, s
+
+
+def _floats(path, n, fields, expected, what):
+    if len(fields) != expected:
+        raise DriveLogError(path, f"expected {expected} fields ({what}), found {len(fields)}", n)
+    try:
+        vals = [float(x) for x in fields]
+    except ValueError:
+        raise DriveLogError(path, f"not a number in '{' '.join(fields)}'", n) from None
+    if not all(math.isfinite(v) for v in vals):
+        raise DriveLogError(path, "NaN or infinite value", n)
+    return vals
+
+
+def _check_increasing(path, t, lines):
+    d = np.diff(t)
+    bad = np.nonzero(d <= 0)[0]
+    if len(bad):
+        i = bad[0] + 1
+        kind = "duplicate" if d[bad[0]] == 0 else "non-increasing"
+        raise DriveLogError(path, f"{kind} timestamp {t[i]:.6f} (previous {t[i - 1]:.6f})", lines[i])
+
+
+def read_poses(path) -> Poses:
+    path = Path(path)
+    rows, lines = [], []
+    for n, s in _data_lines(path):
+        vals = _floats(path, n, s.split(), 8, "timestamp tx ty tz qx qy qz qw")
+        q = np.array(vals[4:])
+        if abs(np.linalg.norm(q) - 1.0) > QUAT_TOLERANCE:
+            raise DriveLogError(path, f"quaternion is not unit (norm {np.linalg.norm(q):.4f})", n)
+        rows.append(vals)
+        lines.append(n)
+    if len(rows) < 2:
+        raise DriveLogError(path, f"needs at least 2 poses, found {len(rows)}")
+    a = np.array(rows)
+    _check_increasing(path, a[:, 0], lines)
+    q = a[:, 4:8] / np.linalg.norm(a[:, 4:8], axis=1, keepdims=True)
+    return Poses(a[:, 0].copy(), a[:, 1:4].copy(), q)
+
+
+def format_poses(poses: Poses) -> str:
+    out = ["# timestamp tx ty tz qx qy qz qw (TUM; base frame in world frame)"]
+    for t, p, q in zip(poses.t, poses.p, poses.q):
+        out.append(f"{t:.6f} {p[0]:.6f} {p[1]:.6f} {p[2]:.6f} {q[0]:.9f} {q[1]:.9f} {q[2]:.9f} {q[3]:.9f}")
+    return "\n".join(out) + "\n"
+
+
+def read_image_list(path):
+    path = Path(path)
+    times, rels, lines = [], [], []
+    for n, s in _data_lines(path):
+        parts = s.split(maxsplit=1)
+        if len(parts) != 2:
+            raise DriveLogError(path, "expected 'timestamp path'", n)
+        (t,) = _floats(path, n, parts[:1], 1, "timestamp")
+        times.append(t)
+        rels.append(parts[1])
+        lines.append(n)
+    if not times:
+        raise DriveLogError(path, "no frames listed")
+    t = np.array(times)
+    _check_increasing(path, t, lines)
+    return t, rels, lines
+
+
+def _get(d, key, path, kind=None):
+    cur = d
+    for part in key.split("."):
+        if not isinstance(cur, dict) or part not in cur:
+            raise DriveLogError(path, f"missing key '{key}'")
+        cur = cur[part]
+    if kind is not None and not isinstance(cur, kind):
+        raise DriveLogError(path, f"key '{key}' is malformed (expected {getattr(kind, '__name__', kind)})")
+    return cur
+
+
+def _numbers(value, count, key, path):
+    if not isinstance(value, list) or len(value) != count:
+        raise DriveLogError(path, f"key '{key}' must be a list of {count} numbers")
+    try:
+        vals = [float(x) for x in value]
+    except (TypeError, ValueError):
+        raise DriveLogError(path, f"key '{key}' must be a list of {count} numbers") from None
+    if not all(math.isfinite(v) for v in vals):
+        raise DriveLogError(path, f"key '{key}' has NaN or infinite values")
+    return vals
+
+
+def read_camera(path) -> Camera:
+    path = Path(path)
+    if not path.is_file():
+        raise DriveLogError(path, "missing file")
+    try:
+        d = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as e:
+        line = getattr(getattr(e, "problem_mark", None), "line", None)
+        raise DriveLogError(path, f"invalid YAML: {getattr(e, 'problem', e)}",
+                            None if line is None else line + 1) from None
+    if not isinstance(d, dict):
+        raise DriveLogError(path, "expected a mapping at the top level")
+    w, h = _get(d, "image_width", path, int), _get(d, "image_height", path, int)
+    if w <= 0 or h <= 0:
+        raise DriveLogError(path, "image_width and image_height must be positive")
+    k = _numbers(_get(d, "camera_matrix.data", path), 9, "camera_matrix.data", path)
+    model = d.get("distortion_model", "plumb_bob")
+    if model != "plumb_bob":
+        raise DriveLogError(path, f"distortion_model '{model}' is not supported (plumb_bob only)")
+    dist = _numbers(d.get("distortion_coefficients", {}).get("data", [0] * 5), 5,
+                    "distortion_coefficients.data", path)
+    tr = _numbers(_get(d, "extrinsics.translation", path), 3, "extrinsics.translation", path)
+    rpy = _numbers(_get(d, "extrinsics.rpy", path), 3, "extrinsics.rpy", path)
+    if k[0] <= 0 or k[4] <= 0:
+        raise DriveLogError(path, "camera_matrix: fx and fy must be positive")
+    return Camera(w, h, np.array(k).reshape(3, 3), dist, tr, rpy)
+
+
+def read_truth(path, n_frames):
+    path = Path(path)
+    rows = []
+    for n, s in _data_lines(path):
+        try:
+            rows.append(json.loads(s))
+        except json.JSONDecodeError as e:
+            raise DriveLogError(path, f"invalid JSON: {e.msg}", n) from None
+        if not isinstance(rows[-1], dict) or "affordances" not in rows[-1]:
+            raise DriveLogError(path, "each line needs an 'affordances' list", n)
+    if len(rows) != n_frames:
+        raise DriveLogError(path, f"{len(rows)} lines, but images.txt lists {n_frames} frames")
+    return rows
+
+
+# --- the drive log ------------------------------------------------------------------------
+@dataclass
+class DriveLog:
+    root: Path
+    camera: Camera
+    poses: Poses
+    frame_times: np.ndarray
+    frame_paths: list
+    truth: list | None = None
+    meta: dict = field(default_factory=dict)
+
+    @property
+    def name(self) -> str:
+        return self.meta.get("name") or self.root.name
+
+    def __len__(self):
+        return len(self.frame_times)
+
+    def image_path(self, i: int) -> Path:
+        return self.root / self.frame_paths[i]
+
+    def image(self, i: int) -> np.ndarray:
+        """Frame i as an 8-bit BGR array (OpenCV's order)."""
+        import cv2
+
+        img = cv2.imread(str(self.image_path(i)), cv2.IMREAD_COLOR)
+        if img is None:
+            raise DriveLogError(self.image_path(i), "image does not decode")
+        return img
+
+    def frame_poses(self):
+        """Interpolated base poses at every frame time: (p, q, valid)."""
+        return self.poses.interpolate(self.frame_times)
+
+
+def read_drive(root, check_images: bool = False) -> DriveLog:
+    """Read a drive log. check_images also decodes every image and checks its size (slow)."""
+    root = Path(root)
+    if not root.is_dir():
+        raise DriveLogError(root, "not a drive log folder")
+    camera = read_camera(root / "camera.yaml")
+    poses = read_poses(root / "poses.txt")
+    times, rels, lines = read_image_list(root / "images.txt")
+    for rel, n in zip(rels, lines):
+        if not (root / rel).is_file():
+            raise DriveLogError(root / "images.txt", f"image '{rel}' does not exist", n)
+    if check_images:
+        import cv2
+
+        for rel, n in zip(rels, lines):
+            img = cv2.imread(str(root / rel), cv2.IMREAD_COLOR)
+            if img is None:
+                raise DriveLogError(root / "images.txt", f"image '{rel}' does not decode", n)
+            if img.shape[1] != camera.width or img.shape[0] != camera.height:
+                raise DriveLogError(root / "images.txt",
+                                    f"image '{rel}' is {img.shape[1]}x{img.shape[0]}, camera.yaml says "
+                                    f"{camera.width}x{camera.height}", n)
+    truth = read_truth(root / "truth.jsonl", len(times)) if (root / "truth.jsonl").exists() else None
+    meta = {}
+    if (root / "meta.yaml").exists():
+        try:
+            meta = yaml.safe_load((root / "meta.yaml").read_text()) or {}
+        except yaml.YAMLError as e:
+            raise DriveLogError(root / "meta.yaml", f"invalid YAML: {e}") from None
+    return DriveLog(root, camera, poses, times, rels, truth, meta)
+
+
+def write_drive(root, camera: Camera, poses: Poses, frame_times, frame_paths, truth=None, meta=None):
+    """Write the text parts of a drive log (the images are the caller's, already under root)."""
+    root = Path(root)
+    root.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(root / "camera.yaml", yaml.safe_dump(camera.to_dict(), sort_keys=False))
+    atomic_write_text(root / "poses.txt", format_poses(poses))
+    atomic_write_text(root / "images.txt", "# timestamp path\n" + "".join(
+        f"{t:.6f} {p}\n" for t, p in zip(frame_times, frame_paths)))
+    if truth is not None:
+        atomic_write_text(root / "truth.jsonl", "".join(json.dumps(r) + "\n" for r in truth))
+    if meta is not None:
+        atomic_write_text(root / "meta.yaml", yaml.safe_dump(meta, sort_keys=False))
+
+
+def summarize(drive: DriveLog) -> dict:
+    """Numbers `tracenet check` prints for one drive."""
+    p = drive.poses.p
+    dist = float(np.sum(np.linalg.norm(np.diff(p[:, :2], axis=0), axis=1)))
+    dur = float(drive.frame_times[-1] - drive.frame_times[0])
+    pose_dur = float(drive.poses.t[-1] - drive.poses.t[0])
+    _, _, valid = drive.frame_poses()
+    return {
+        "drive": str(drive.root),
+        "frames": len(drive),
+        "frames_with_pose": int(valid.sum()),
+        "duration_s": dur,
+        "distance_m": dist,
+        "frame_rate_hz": (len(drive) - 1) / dur if dur > 0 else float("nan"),
+        "pose_rate_hz": (len(drive.poses) - 1) / pose_dur if pose_dur > 0 else float("nan"),
+        "truth": drive.truth is not None,
+    }

@@ -1,0 +1,141 @@
+"""The model contract: what an exported TraceNet ONNX file says about itself.
+
+Export writes these keys into the ONNX file's metadata_props (values are JSON); the runtime
+and evaluation parse them by name, one parse function per head, and hard-code nothing
+(the idea of openpilot modeld's output_slices).
+
+    tracenet.format        "1"
+    tracenet.classes       ["straight", "left", "right"]    order of the K channels
+    tracenet.input         {"height", "width", "color": "RGB", "layout": "NHWC-uint8" | "NCHW-float",
+                            "mean": [3], "std": [3]}        (mean/std apply to 0..1 pixels)
+    tracenet.head.attention {"output": name, "stride": 16, "offset": 7.5}
+    tracenet.head.distance  {"output": name, "stride": 16, "offset": 7.5, "window": [224, 224]}
+    tracenet.threshold     0.9
+    tracenet.max_distance_m 15.0
+    tracenet.provenance    {"checkpoint_sha256", "git", "data", "backbone", ...}
+
+A cell (i, j) of a head with stride s and offset o covers pixel centre (j*s + o, i*s + o).
+For the distance head each cell is the value for a window (view) of `window` pixels whose
+top-left corner is at (j*s, i*s): the distance for a standard view centred at column u and
+reaching the image bottom is read at the last row, column round((u - window_w/2) / s).
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+
+from .errors import TraceNetError
+
+FORMAT_VERSION = "1"
+REQUIRED_KEYS = ("tracenet.format", "tracenet.classes", "tracenet.input", "tracenet.head.attention",
+                 "tracenet.head.distance", "tracenet.threshold", "tracenet.max_distance_m")
+
+
+class ModelMetadataError(TraceNetError):
+    pass
+
+
+@dataclass(frozen=True)
+class InputSpec:
+    height: int
+    width: int
+    color: str = "RGB"
+    layout: str = "NCHW-float"  # or "NHWC-uint8": preprocessing folded into the graph
+    mean: tuple = (0.485, 0.456, 0.406)
+    std: tuple = (0.229, 0.224, 0.225)
+
+
+@dataclass(frozen=True)
+class AttentionHead:
+    output: str
+    stride: int
+    offset: float
+
+
+@dataclass(frozen=True)
+class DistanceHead:
+    output: str
+    stride: int
+    offset: float
+    window: tuple  # (height, width) in pixels
+
+
+@dataclass(frozen=True)
+class ModelLayout:
+    classes: tuple
+    input: InputSpec
+    attention: AttentionHead
+    distance: DistanceHead
+    threshold: float = 0.9
+    max_distance_m: float = 15.0
+    provenance: dict = field(default_factory=dict)
+
+    def to_metadata(self) -> dict:
+        """The metadata_props dict (str -> str) that export writes."""
+        a, d, i = self.attention, self.distance, self.input
+        return {
+            "tracenet.format": FORMAT_VERSION,
+            "tracenet.classes": json.dumps(list(self.classes)),
+            "tracenet.input": json.dumps({"height": i.height, "width": i.width, "color": i.color,
+                                          "layout": i.layout, "mean": list(i.mean), "std": list(i.std)}),
+            "tracenet.head.attention": json.dumps({"output": a.output, "stride": a.stride, "offset": a.offset}),
+            "tracenet.head.distance": json.dumps({"output": d.output, "stride": d.stride, "offset": d.offset,
+                                                  "window": list(d.window)}),
+            "tracenet.threshold": json.dumps(self.threshold),
+            "tracenet.max_distance_m": json.dumps(self.max_distance_m),
+            "tracenet.provenance": json.dumps(self.provenance),
+        }
+
+
+def _load(meta: dict, key: str):
+    try:
+        return json.loads(meta[key])
+    except KeyError:
+        raise ModelMetadataError(f"model metadata lacks '{key}' (not a TraceNet export?)") from None
+    except (TypeError, json.JSONDecodeError):
+        raise ModelMetadataError(f"model metadata '{key}' is not valid JSON") from None
+
+
+def parse_input(meta: dict) -> InputSpec:
+    d = _load(meta, "tracenet.input")
+    try:
+        spec = InputSpec(int(d["height"]), int(d["width"]), str(d.get("color", "RGB")),
+                         str(d.get("layout", "NCHW-float")), tuple(map(float, d["mean"])),
+                         tuple(map(float, d["std"])))
+    except (KeyError, TypeError, ValueError) as e:
+        raise ModelMetadataError(f"model metadata 'tracenet.input' is malformed ({e})") from None
+    if spec.layout not in ("NCHW-float", "NHWC-uint8") or spec.color not in ("RGB", "BGR"):
+        raise ModelMetadataError(f"model metadata 'tracenet.input': unknown layout/colour {spec.layout}/{spec.color}")
+    return spec
+
+
+def parse_attention_head(meta: dict) -> AttentionHead:
+    d = _load(meta, "tracenet.head.attention")
+    try:
+        return AttentionHead(str(d["output"]), int(d["stride"]), float(d["offset"]))
+    except (KeyError, TypeError, ValueError) as e:
+        raise ModelMetadataError(f"model metadata 'tracenet.head.attention' is malformed ({e})") from None
+
+
+def parse_distance_head(meta: dict) -> DistanceHead:
+    d = _load(meta, "tracenet.head.distance")
+    try:
+        return DistanceHead(str(d["output"]), int(d["stride"]), float(d["offset"]),
+                            (int(d["window"][0]), int(d["window"][1])))
+    except (KeyError, TypeError, ValueError, IndexError) as e:
+        raise ModelMetadataError(f"model metadata 'tracenet.head.distance' is malformed ({e})") from None
+
+
+def parse_layout(meta: dict) -> ModelLayout:
+    """Parse an ONNX file's metadata_props (a str -> str dict) into a ModelLayout."""
+    missing = [k for k in REQUIRED_KEYS if k not in meta]
+    if missing:
+        raise ModelMetadataError(f"model metadata lacks {', '.join(missing)} (not a TraceNet export?)")
+    if meta["tracenet.format"] != FORMAT_VERSION:
+        raise ModelMetadataError(f"model metadata format {meta['tracenet.format']!r}; this runtime reads {FORMAT_VERSION!r}")
+    classes = _load(meta, "tracenet.classes")
+    if not isinstance(classes, list) or not classes or not all(isinstance(c, str) for c in classes):
+        raise ModelMetadataError("model metadata 'tracenet.classes' must be a list of names")
+    prov = _load(meta, "tracenet.provenance") if "tracenet.provenance" in meta else {}
+    return ModelLayout(tuple(classes), parse_input(meta), parse_attention_head(meta), parse_distance_head(meta),
+                       float(_load(meta, "tracenet.threshold")), float(_load(meta, "tracenet.max_distance_m")), prov)
