@@ -1,0 +1,110 @@
+"""Drive-log round trip, pose interpolation and every validation error (with `tracenet check`)."""
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from runtime.camera import quat_to_yaw, yaw_to_quat
+from runtime.drivelog import Poses, read_drive, slerp
+from runtime.errors import DriveLogError
+from tests.drive_factory import make_drive
+
+
+def check(*args):
+    return subprocess.run([sys.executable, "-m", "tracenet.cli", "check", *map(str, args)],
+                          capture_output=True, text=True)
+
+
+def test_round_trip(tmp_path):
+    root = make_drive(tmp_path / "d", truth=True)
+    d = read_drive(root, check_images=True)
+    assert len(d) == 5 and len(d.poses) == 12
+    assert d.camera.width == 64 and d.truth[0]["action"] == "straight"
+    again = tmp_path / "again"
+    from runtime.drivelog import write_drive
+    write_drive(again, d.camera, d.poses, d.frame_times, d.frame_paths, d.truth, d.meta)
+    for name in ("camera.yaml", "poses.txt", "images.txt", "truth.jsonl"):
+        assert (again / name).read_text() == (root / name).read_text()
+
+
+def test_interpolation_linear_and_slerp():
+    poses = Poses(np.array([0.0, 1.0]), np.array([[0, 0, 0], [2.0, 4.0, 0]]), yaw_to_quat(np.array([0.0, np.pi / 2])))
+    p, q, valid = poses.interpolate([0.25, 0.5, 1.5])
+    assert valid.tolist() == [True, True, False]
+    np.testing.assert_allclose(p[1], [1.0, 2.0, 0.0])
+    np.testing.assert_allclose(quat_to_yaw(q[:2]), [np.pi / 8, np.pi / 4], atol=1e-9)
+    assert np.isnan(p[2]).all()
+
+
+def test_slerp_takes_short_way():
+    q0 = yaw_to_quat(np.array([0.1]))
+    q1 = -yaw_to_quat(np.array([0.3]))  # same rotation, opposite sign
+    np.testing.assert_allclose(quat_to_yaw(slerp(q0, q1, np.array([0.5]))), [0.2], atol=1e-9)
+
+
+def test_check_prints_summary(tmp_path):
+    make_drive(tmp_path / "d")
+    r = check(tmp_path / "d")
+    assert r.returncode == 0, r.stderr
+    assert "5" in r.stdout and "d" in r.stdout
+
+
+def _corrupt_line(path, lineno, text):
+    lines = path.read_text().splitlines()
+    lines[lineno - 1] = text
+    path.write_text("\n".join(lines) + "\n")
+
+
+CASES = {
+    "missing poses": (lambda r: (r / "poses.txt").unlink(), "poses.txt: missing file"),
+    "duplicate timestamp": (lambda r: _corrupt_line(r / "poses.txt", 3, (r / "poses.txt").read_text().splitlines()[1]),
+                            "poses.txt:3: duplicate timestamp"),
+    "non-increasing": (lambda r: _corrupt_line(r / "images.txt", 3, "0.0 images/000001.png"),
+                       "images.txt:3: non-increasing timestamp"),
+    "nan": (lambda r: _corrupt_line(r / "poses.txt", 4, "0.5 nan 0 0 0 0 0 1"), "poses.txt:4: NaN or infinite"),
+    "inf": (lambda r: _corrupt_line(r / "poses.txt", 4, "0.5 inf 0 0 0 0 0 1"), "poses.txt:4: NaN or infinite"),
+    "non-unit quaternion": (lambda r: _corrupt_line(r / "poses.txt", 2, "0.0 0 0 0 0 0 0.5 0.5"),
+                            "poses.txt:2: quaternion is not unit"),
+    "image missing": (lambda r: (r / "images" / "000002.png").unlink(), "images.txt:4: image 'images/000002.png' does not exist"),
+    "image undecodable": (lambda r: (r / "images" / "000001.png").write_bytes(b"not a png"),
+                          "images.txt:3: image 'images/000001.png' does not decode"),
+    "image size": (lambda r: _resize_image(r / "images" / "000000.png"), "is 32x32, camera.yaml says 64x32"),
+    "yaml key missing": (lambda r: _edit_yaml(r, "image_width"), "camera.yaml: missing key 'image_width'"),
+    "yaml malformed": (lambda r: (r / "camera.yaml").write_text("image_width: [1,\n"), "camera.yaml"),
+    "yaml bad list": (lambda r: _edit_yaml(r, "extrinsics", {"translation": [1, 2], "rpy": [0, 0, 0]}),
+                      "'extrinsics.translation' must be a list of 3 numbers"),
+    "truth length": (lambda r: (r / "truth.jsonl").write_text('{"affordances": []}\n'), "truth.jsonl: 1 lines, but"),
+    "truth json": (lambda r: _corrupt_line(r / "truth.jsonl", 2, "{oops"), "truth.jsonl:2: invalid JSON"),
+    "too few fields": (lambda r: _corrupt_line(r / "poses.txt", 5, "0.5 1 2 3"), "poses.txt:5: expected 8 fields"),
+}
+
+
+def _resize_image(path):
+    import cv2
+    cv2.imwrite(str(path), np.zeros((32, 32, 3), np.uint8))
+
+
+def _edit_yaml(root, key, value=None):
+    import yaml
+    d = yaml.safe_load((root / "camera.yaml").read_text())
+    if value is None:
+        del d[key]
+    else:
+        d[key] = value
+    (root / "camera.yaml").write_text(yaml.safe_dump(d))
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_validation_errors(tmp_path, case):
+    root = make_drive(tmp_path / "d", truth=True)
+    corrupt, expected = CASES[case]
+    corrupt(root)
+    with pytest.raises(DriveLogError) as e:
+        read_drive(root, check_images=True)
+    assert expected in str(e.value)
+    r = check(root)
+    assert r.returncode == 1
+    assert r.stderr.startswith("error: ") and expected in r.stderr and "Traceback" not in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1

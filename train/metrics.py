@@ -1,0 +1,165 @@
+"""The paper's evaluation tables, computed from decoded predictions and truth.jsonl rows.
+
+Complete affordances (Tables 6, 7): for each frame and each class, the truth says whether the
+direction is drivable (visible entries only: no camera could show an invisible one, so a class
+whose only truth entry is invisible is left out of scoring for that frame) and the prediction
+says whether it exists.  Direction-level accuracy counts (frame, class) pairs; image-level
+accuracy counts frames whose every scored class is right.  Attention offsets (in grid cells of
+the attention stride) and distance L1 are taken on correctly predicted positive classes.
+
+Standard view (Tables 1, 2): one 224 view per frame centred on the demonstrated action's
+attention centre; top-1 confusion against the action, multi-label p / r / acc against the
+view's single class.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+
+def truth_sets(row: dict, classes):
+    """(positive mask (K,), scored mask (K,), per-class truth entry or None)."""
+    k = len(classes)
+    pos, scored, entry = np.zeros(k, bool), np.ones(k, bool), [None] * k
+    for a in row.get("affordances", []):
+        if a["direction"] not in classes:
+            continue
+        c = classes.index(a["direction"])
+        if a.get("visible", True):
+            pos[c], entry[c] = True, a
+        else:
+            scored[c] = False
+    return pos, scored, entry
+
+
+class CompleteAffordanceScore:
+    """Accumulates frames; `table()` gives per-class p / r / acc, direction- and image-level accuracy."""
+
+    def __init__(self, classes, stride: int):
+        self.classes, self.stride = tuple(classes), stride
+        k = len(self.classes)
+        self.tp, self.fp, self.fn, self.tn = (np.zeros(k, int) for _ in range(4))
+        self.du, self.dv, self.dd = ([[] for _ in range(k)] for _ in range(3))
+        self.frames = self.frames_right = 0
+
+    def add(self, row: dict, predictions) -> None:
+        """predictions: list of runtime.decode.Affordance in self.classes order."""
+        pos, scored, entry = truth_sets(row, self.classes)
+        pred = np.array([p.exists for p in predictions], bool)
+        for c in np.nonzero(scored)[0]:
+            if pos[c] and pred[c]:
+                self.tp[c] += 1
+                t, p = entry[c], predictions[c]
+                self.du[c].append(abs(p.u - t["u"]) / self.stride)
+                self.dv[c].append(abs(p.v - t["v"]) / self.stride)
+                self.dd[c].append(abs(p.distance_m - t["distance_m"]))
+            elif pos[c]:
+                self.fn[c] += 1
+            elif pred[c]:
+                self.fp[c] += 1
+            else:
+                self.tn[c] += 1
+        self.frames += 1
+        self.frames_right += int(np.all(pred[scored] == pos[scored]))
+
+    def table(self) -> dict:
+        def ratio(a, b):
+            return float(a) / float(b) if b else float("nan")
+
+        rows = {}
+        for c, name in enumerate(self.classes):
+            n = self.tp[c] + self.fp[c] + self.fn[c] + self.tn[c]
+            rows[name] = {
+                "precision": ratio(self.tp[c], self.tp[c] + self.fp[c]),
+                "recall": ratio(self.tp[c], self.tp[c] + self.fn[c]),
+                "accuracy": ratio(self.tp[c] + self.tn[c], n),
+                "u": float(np.mean(self.du[c])) if self.du[c] else float("nan"),
+                "v": float(np.mean(self.dv[c])) if self.dv[c] else float("nan"),
+                "distance_l1_m": float(np.mean(self.dd[c])) if self.dd[c] else float("nan"),
+                "positives": int(self.tp[c] + self.fn[c]),
+            }
+        right = int((self.tp + self.tn).sum())
+        total = int((self.tp + self.fp + self.fn + self.tn).sum())
+        all_u = [x for c in self.du for x in c]
+        all_v = [x for c in self.dv for x in c]
+        all_d = [x for c in self.dd for x in c]
+        turning = [c for c, n in enumerate(self.classes) if n != "straight"]
+        turn_tp, turn_pos = self.tp[turning].sum(), (self.tp[turning] + self.fn[turning]).sum()
+        return {
+            "classes": rows,
+            "direction_accuracy": ratio(right, total),
+            "image_accuracy": ratio(self.frames_right, self.frames),
+            "turning_recall": ratio(turn_tp, turn_pos),
+            "u": float(np.mean(all_u)) if all_u else float("nan"),
+            "v": float(np.mean(all_v)) if all_v else float("nan"),
+            "distance_l1_m": float(np.mean(all_d)) if all_d else float("nan"),
+            "frames": self.frames,
+        }
+
+
+def complete_table_markdown(t: dict, title: str, paper: dict | None = None) -> str:
+    """Markdown like the paper's Tables 6 / 7 (percentages, grid offsets, metres)."""
+    lines = [f"**{title}**", "", "| | p % | r % | acc % | u | v | distance m |", "|---|---|---|---|---|---|---|"]
+    for name, r in t["classes"].items():
+        lines.append(f"| {name} | {100 * r['precision']:.1f} | {100 * r['recall']:.1f} | {100 * r['accuracy']:.1f} "
+                     f"| {r['u']:.2f} | {r['v']:.2f} | {r['distance_l1_m']:.2f} |")
+    lines.append(f"| **accuracy** (direction / image) | | | {100 * t['direction_accuracy']:.1f} / "
+                 f"{100 * t['image_accuracy']:.1f} | {t['u']:.2f} | {t['v']:.2f} | {t['distance_l1_m']:.2f} |")
+    if paper:
+        lines.append(f"| paper | | | {paper['direction']:.1f} / {paper['image']:.1f} | {paper['u']:.2f} | "
+                     f"{paper['v']:.2f} | {paper['distance']:.2f} |")
+    return "\n".join(lines) + "\n"
+
+
+class StandardViewScore:
+    """Top-1 confusion (truth action × predicted class) and multi-label p / r / acc on standard views."""
+
+    def __init__(self, classes, stride: int):
+        self.classes, self.stride = tuple(classes), stride
+        k = len(self.classes)
+        self.confusion = np.zeros((k, k), int)
+        self.ml = np.zeros((k, 4), int)  # tp fp fn tn per class
+        self.du, self.dv, self.dd = [], [], []
+        self.ml_right = self.n = 0
+
+    def add(self, truth_class: int, top1_logits, predictions, truth_entry) -> None:
+        """One view: its single truth class, top-1 logits (K,), decoded predictions (view coordinates),
+        and the truth entry with u / v already in view coordinates and distance_m."""
+        self.confusion[truth_class, int(np.argmax(top1_logits))] += 1
+        pred = np.array([p.exists for p in predictions], bool)
+        pos = np.zeros(len(self.classes), bool)
+        pos[truth_class] = True
+        for c in range(len(self.classes)):
+            self.ml[c, 0 if pos[c] and pred[c] else 1 if pred[c] else 2 if pos[c] else 3] += 1
+        if pred[truth_class]:
+            p = predictions[truth_class]
+            self.du.append(abs(p.u - truth_entry["u"]) / self.stride)
+            self.dv.append(abs(p.v - truth_entry["v"]) / self.stride)
+            self.dd.append(abs(p.distance_m - truth_entry["distance_m"]))
+        self.ml_right += int(np.all(pred == pos))
+        self.n += 1
+
+    def table(self) -> dict:
+        conf = self.confusion / np.maximum(self.confusion.sum(axis=1, keepdims=True), 1)
+        rows = {}
+        for c, name in enumerate(self.classes):
+            tp, fp, fn, tn = self.ml[c]
+            rows[name] = {"top1_row": [float(x) for x in conf[c]],
+                          "precision": tp / (tp + fp) if tp + fp else float("nan"),
+                          "recall": tp / (tp + fn) if tp + fn else float("nan"),
+                          "accuracy": (tp + tn) / max(self.ml[c].sum(), 1)}
+        mean = (lambda xs: float(np.mean(xs)) if xs else float("nan"))
+        return {"classes": rows, "top1_accuracy": float(np.trace(self.confusion) / max(self.n, 1)),
+                "multilabel_accuracy": self.ml_right / max(self.n, 1), "u": mean(self.du), "v": mean(self.dv),
+                "distance_l1_m": mean(self.dd), "confusion": self.confusion.tolist(), "views": self.n}
+
+
+def standard_table_markdown(t: dict, title: str) -> str:
+    names = list(t["classes"])
+    head = " | ".join(f"top-1 {n[0]}" for n in names)
+    lines = [f"**{title}**", "", f"| truth | {head} | p % | r % | acc % |", "|---" * (len(names) + 4) + "|"]
+    for name, r in t["classes"].items():
+        cells = " | ".join(f"{100 * x:.1f}" for x in r["top1_row"])
+        lines.append(f"| {name} | {cells} | {100 * r['precision']:.1f} | {100 * r['recall']:.1f} | {100 * r['accuracy']:.1f} |")
+    lines.append(f"| **accuracy** | top-1 {100 * t['top1_accuracy']:.1f} | multi-label {100 * t['multilabel_accuracy']:.1f} "
+                 f"| u {t['u']:.2f} | v {t['v']:.2f} | distance {t['distance_l1_m']:.2f} m |")
+    return "\n".join(lines) + "\n"
