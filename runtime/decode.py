@@ -60,7 +60,7 @@ def decode(attention: np.ndarray, distance: np.ndarray, layout: ModelLayout, thr
     for c, name in enumerate(layout.classes):
         i, j = divmod(int(best[c]), attention.shape[2])
         p = float(_sigmoid(flat[c, best[c]]))
-        u, v = j * a.stride + a.offset, i * a.stride + a.offset
+        u, v = j * a.stride + a.offset, i * a.stride + a.row_offset
         col = distance_column(u, layout, distance.shape[2])
         dist = float(np.clip(distance[c, -1, col], 0.0, layout.max_distance_m))
         out.append(Affordance(name, p >= thr, p, float(u), float(v), (i, j), dist))

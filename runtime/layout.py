@@ -14,10 +14,13 @@ and evaluation parse them by name, one parse function per head, and hard-code no
     tracenet.max_distance_m 15.0
     tracenet.provenance    {"checkpoint_sha256", "git", "data", "backbone", ...}
 
-A cell (i, j) of a head with stride s and offset o covers pixel centre (j*s + o, i*s + o).
+A cell (i, j) of a head with stride s and offset o covers pixel centre (j*s + o, i*s + o_y), where
+o_y is the optional "offset_y" (default o): TraceNet anchors its grid to the image bottom (so the
+last distance row is the standard view reaching the bottom), which shifts rows but not columns.
 For the distance head each cell is the value for a window (view) of `window` pixels whose
-top-left corner is at (j*s, i*s): the distance for a standard view centred at column u and
-reaching the image bottom is read at the last row, column round((u - window_w/2) / s).
+top-left corner is at (j*s, i*s + o_y - o) (TraceNet gives the window's centre as its offsets):
+the distance for a standard view centred at column u and reaching the image bottom is read at
+the last row, column round((u - window_w/2) / s).
 """
 from __future__ import annotations
 
@@ -50,6 +53,11 @@ class AttentionHead:
     output: str
     stride: int
     offset: float
+    offset_y: float | None = None  # rows' offset where it differs from the columns'
+
+    @property
+    def row_offset(self) -> float:
+        return self.offset if self.offset_y is None else self.offset_y
 
 
 @dataclass(frozen=True)
@@ -58,6 +66,11 @@ class DistanceHead:
     stride: int
     offset: float
     window: tuple  # (height, width) in pixels
+    offset_y: float | None = None
+
+    @property
+    def row_offset(self) -> float:
+        return self.offset if self.offset_y is None else self.offset_y
 
 
 @dataclass(frozen=True)
@@ -73,14 +86,18 @@ class ModelLayout:
     def to_metadata(self) -> dict:
         """The metadata_props dict (str -> str) that export writes."""
         a, d, i = self.attention, self.distance, self.input
+        att = {"output": a.output, "stride": a.stride, "offset": a.offset}
+        dist = {"output": d.output, "stride": d.stride, "offset": d.offset, "window": list(d.window)}
+        for head, spec in ((a, att), (d, dist)):
+            if head.offset_y is not None:
+                spec["offset_y"] = head.offset_y
         return {
             "tracenet.format": FORMAT_VERSION,
             "tracenet.classes": json.dumps(list(self.classes)),
             "tracenet.input": json.dumps({"height": i.height, "width": i.width, "color": i.color,
                                           "layout": i.layout, "mean": list(i.mean), "std": list(i.std)}),
-            "tracenet.head.attention": json.dumps({"output": a.output, "stride": a.stride, "offset": a.offset}),
-            "tracenet.head.distance": json.dumps({"output": d.output, "stride": d.stride, "offset": d.offset,
-                                                  "window": list(d.window)}),
+            "tracenet.head.attention": json.dumps(att),
+            "tracenet.head.distance": json.dumps(dist),
             "tracenet.threshold": json.dumps(self.threshold),
             "tracenet.max_distance_m": json.dumps(self.max_distance_m),
             "tracenet.provenance": json.dumps(self.provenance),
@@ -109,10 +126,14 @@ def parse_input(meta: dict) -> InputSpec:
     return spec
 
 
+def _offset_y(d: dict):
+    return None if d.get("offset_y") is None else float(d["offset_y"])
+
+
 def parse_attention_head(meta: dict) -> AttentionHead:
     d = _load(meta, "tracenet.head.attention")
     try:
-        return AttentionHead(str(d["output"]), int(d["stride"]), float(d["offset"]))
+        return AttentionHead(str(d["output"]), int(d["stride"]), float(d["offset"]), _offset_y(d))
     except (KeyError, TypeError, ValueError) as e:
         raise ModelMetadataError(f"model metadata 'tracenet.head.attention' is malformed ({e})") from None
 
@@ -121,7 +142,7 @@ def parse_distance_head(meta: dict) -> DistanceHead:
     d = _load(meta, "tracenet.head.distance")
     try:
         return DistanceHead(str(d["output"]), int(d["stride"]), float(d["offset"]),
-                            (int(d["window"][0]), int(d["window"][1])))
+                            (int(d["window"][0]), int(d["window"][1])), _offset_y(d))
     except (KeyError, TypeError, ValueError, IndexError) as e:
         raise ModelMetadataError(f"model metadata 'tracenet.head.distance' is malformed ({e})") from None
 

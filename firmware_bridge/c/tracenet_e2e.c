@@ -1,0 +1,101 @@
+#include "tracenet_e2e.h"
+
+#define TRACENET_E2E_POLY (0x1Du)
+
+static uint8_t crc8_update(uint8_t crc, const uint8_t *data, size_t len)
+{
+    size_t i;
+    unsigned bit;
+
+    for (i = 0u; i < len; i++) {
+        crc = (uint8_t)(crc ^ data[i]);
+        for (bit = 0u; bit < 8u; bit++) {
+            unsigned shifted = (unsigned)crc << 1;
+
+            crc = (uint8_t)((crc & 0x80u) ? (shifted ^ TRACENET_E2E_POLY) : shifted);
+        }
+    }
+    return crc;
+}
+
+uint8_t tracenet_crc8_sae_j1850(const uint8_t *data, size_t len)
+{
+    return (uint8_t)(crc8_update(0xFFu, data, len) ^ 0xFFu);
+}
+
+uint8_t tracenet_e2e_crc(uint16_t data_id, const uint8_t *data, size_t len)
+{
+    /* Profile 1 chains Crc_CalculateCRC8 from start value 0xFF and XORs the result with 0xFF,
+       which cancels the library's init/final XOR: a plain register starting at 0. */
+    uint8_t id[2];
+    uint8_t crc;
+
+    id[0] = (uint8_t)(data_id & 0xFFu);
+    id[1] = (uint8_t)(data_id >> 8);
+    crc = crc8_update(0x00u, id, 2u);
+    if (len > 1u) {
+        crc = crc8_update(crc, &data[1], len - 1u);
+    }
+    return crc;
+}
+
+void tracenet_e2e_protect(uint16_t data_id, uint8_t *data, size_t len, uint8_t counter)
+{
+    if (len < 2u) {
+        return;
+    }
+    data[1] = (uint8_t)((data[1] & 0xF0u) | (counter & 0x0Fu));
+    data[0] = tracenet_e2e_crc(data_id, data, len);
+}
+
+void tracenet_e2e_state_init(tracenet_e2e_state_t *state)
+{
+    state->have_counter = false;
+    state->last_counter = 0u;
+    state->have_ok = false;
+    state->last_ok_ms = 0u;
+}
+
+tracenet_rx_status_t tracenet_e2e_check_sequence(tracenet_e2e_state_t *state, uint8_t counter,
+                                                 uint32_t now_ms, uint32_t timeout_ms,
+                                                 uint8_t max_delta_counter)
+{
+    tracenet_rx_status_t status = TRACENET_RX_OK;
+
+    if (state->have_ok && (uint32_t)(now_ms - state->last_ok_ms) >= timeout_ms) {
+        state->have_counter = false; /* after an outage, start over */
+    }
+    if (state->have_counter) {
+        uint8_t delta = (uint8_t)((counter + (TRACENET_E2E_COUNTER_MAX + 1u) - state->last_counter)
+                                  % (TRACENET_E2E_COUNTER_MAX + 1u));
+        if (delta == 0u) {
+            return TRACENET_RX_COUNTER_REPEATED;
+        }
+        if (delta > max_delta_counter) {
+            state->last_counter = counter; /* resynchronise on it */
+            return TRACENET_RX_COUNTER_OUT_OF_ORDER;
+        }
+        if (delta > 1u) {
+            status = TRACENET_RX_COUNTER_SKIPPED;
+        }
+    }
+    state->have_counter = true;
+    state->last_counter = counter;
+    state->have_ok = true;
+    state->last_ok_ms = now_ms;
+    return status;
+}
+
+bool tracenet_rx_status_accepted(tracenet_rx_status_t status)
+{
+    return status == TRACENET_RX_OK || status == TRACENET_RX_COUNTER_SKIPPED;
+}
+
+const char *tracenet_rx_status_name(tracenet_rx_status_t status)
+{
+    static const char *const names[TRACENET_RX_STATUS_COUNT] = {
+        "ok", "counter_skipped", "error_frame", "remote_frame", "unknown_id", "bad_length",
+        "bad_crc", "bad_counter", "out_of_range", "counter_repeated", "counter_out_of_order"
+    };
+    return ((unsigned)status < (unsigned)TRACENET_RX_STATUS_COUNT) ? names[status] : "invalid";
+}

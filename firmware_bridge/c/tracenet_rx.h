@@ -1,0 +1,33 @@
+/*
+ * tracenet_rx: validate one received CAN frame against the TraceNet protocol table.
+ *
+ * Checks in order: error/remote frame, unknown (or extended) ID, length, E2E CRC, counter 15,
+ * signal ranges (cantools' generated *_is_in_range), counter sequence. Same order and verdicts
+ * as the Python firmware_bridge.receiver.Receiver.
+ */
+#ifndef TRACENET_RX_H
+#define TRACENET_RX_H
+
+#include "tracenet_e2e.h"
+#include "tracenet_protocol.h"
+
+#define TRACENET_RX_FLAG_EXTENDED (1u)
+#define TRACENET_RX_FLAG_REMOTE (2u)
+#define TRACENET_RX_FLAG_ERROR (4u)
+
+typedef struct {
+    tracenet_e2e_state_t e2e[TRACENET_PROTOCOL_MESSAGES];
+    uint32_t counts[TRACENET_RX_STATUS_COUNT]; /* frames per verdict */
+} tracenet_rx_t;
+
+void tracenet_rx_init(tracenet_rx_t *rx);
+
+/* Validate a frame; *index_out is its protocol table index (-1 when the ID is not ours). */
+tracenet_rx_status_t tracenet_rx_frame(tracenet_rx_t *rx, uint32_t frame_id, uint8_t flags,
+                                       const uint8_t *data, size_t len, uint32_t now_ms,
+                                       int *index_out);
+
+/* True when message `index` had an accepted frame within its timeout. */
+bool tracenet_rx_is_fresh(const tracenet_rx_t *rx, int index, uint32_t now_ms);
+
+#endif

@@ -1,0 +1,82 @@
+"""Low-rate debug snapshots: the model's input frame with the predictions drawn, written by a
+background thread (JPEG encoding must not delay a frame), at most one per `every_s`, keeping
+only the newest `keep` files."""
+from __future__ import annotations
+
+import os
+import threading
+import time
+from pathlib import Path
+
+COLOURS = {"straight": (0, 200, 0), "left": (255, 160, 0), "right": (0, 140, 255)}  # BGR
+
+
+def draw(image, affordances, command):
+    """A copy of image with each direction's attention centre, probability, distance and the command."""
+    import cv2
+
+    out = image.copy()
+    for a in affordances:
+        colour = COLOURS.get(a.direction, (255, 255, 255))
+        centre = (int(round(a.u)), int(round(a.v)))
+        cv2.circle(out, centre, 9 if a.exists else 5, colour, 2 if a.exists else 1)
+        cv2.putText(out, f"{a.direction} {a.probability:.2f} {a.distance_m:.1f}m", (centre[0] + 10, centre[1]),
+                    cv2.FONT_HERSHEY_SIMPLEX, 0.4, colour, 1, cv2.LINE_AA)
+    cv2.putText(out, f"command: {command.direction} {command.reason}", (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.5,
+                (255, 255, 255), 1, cv2.LINE_AA)
+    return out
+
+
+class SnapshotWriter:
+    def __init__(self, folder, every_s=5.0, keep=100, log=print):
+        self.folder = Path(folder)
+        self.folder.mkdir(parents=True, exist_ok=True)
+        self.every_s, self.keep, self.log = every_s, keep, log
+        self._last = None
+        self._pending = None
+        self._cond = threading.Condition()
+        self._stop = False
+        self.written = 0
+        self._thread = threading.Thread(target=self._run, name="snapshots", daemon=True)
+        self._thread.start()
+
+    def offer(self, now: float, image, affordances, command):
+        """Hand over a frame if one is due (cheap when not: the copy is made only then)."""
+        if self._last is not None and now - self._last < self.every_s:
+            return
+        self._last = now
+        with self._cond:
+            self._pending = (image.copy(), list(affordances), command)
+            self._cond.notify()
+
+    def _run(self):
+        import cv2
+
+        while True:
+            with self._cond:
+                while self._pending is None and not self._stop:
+                    self._cond.wait()
+                if self._pending is None:
+                    return
+                image, affs, cmd = self._pending
+                self._pending = None
+            try:
+                path = self.folder / f"snapshot-{time.strftime('%Y%m%d-%H%M%S')}-{self.written:06d}.jpg"
+                tmp = path.with_name("." + path.name + ".tmp.jpg")
+                if cv2.imwrite(str(tmp), draw(image, affs, cmd)):
+                    os.replace(tmp, path)
+                    self.written += 1
+                self._prune()
+            except Exception as e:  # noqa: BLE001 - a full disk must not stop the robot
+                self.log(f"snapshot failed: {e}")
+
+    def _prune(self):
+        files = sorted(self.folder.glob("snapshot-*.jpg"))
+        for old in files[:-self.keep]:
+            old.unlink(missing_ok=True)
+
+    def close(self):
+        with self._cond:
+            self._stop = True
+            self._cond.notify()
+        self._thread.join(1.0)

@@ -1,0 +1,130 @@
+"""Every loss on hand-computed cases, the known / unknown masks, and the loss balancer."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from train.losses import (LossBalancer, TraceNetLoss, distance_loss, multilabel_loss, targets_to_torch,
+                          top1_loss)
+from train.model import TraceNetConfig, build_model
+from train.views import PartialLabel, sample_views, stack_targets
+
+torch.set_num_threads(1)
+
+
+def t(x, grad=False):
+    return torch.tensor(x, dtype=torch.float32, requires_grad=grad)
+
+
+def test_multilabel_hand_computed():
+    f = t([[2.0, -1.0, 0.5]], grad=True)
+    y = t([[1, 0, -1]])
+    loss = multilabel_loss(f, y)
+    expect = math.log(1 + math.exp(-2.0)) + math.log(1 + math.exp(0.5))  # 0.126928 + 0.974077
+    assert loss.item() == pytest.approx(expect, abs=1e-6)
+    loss.backward()
+    # d/df log(1+e^{-yf}) = -y sigmoid(-yf); the unknown class gets no gradient
+    assert f.grad[0, 0] == pytest.approx(-1 / (1 + math.exp(2.0)), abs=1e-6)
+    assert f.grad[0, 1] == 0.0
+    assert f.grad[0, 2] == pytest.approx(1 / (1 + math.exp(-0.5)), abs=1e-6)
+
+
+def test_multilabel_averages_over_supervised_views_only():
+    f = t([[2.0, -1.0, 0.5], [9.0, 9.0, 9.0], [0.0, 3.0, 0.0]])
+    y = t([[1, 0, -1], [0, 0, 0], [0, -1, 0]])
+    per_view = [math.log(1 + math.exp(-2.0)) + math.log(1 + math.exp(0.5)), math.log(1 + math.exp(3.0))]
+    assert float(multilabel_loss(f, y)) == pytest.approx(sum(per_view) / 2, abs=1e-6)
+    assert multilabel_loss(f, torch.zeros(3, 3)) is None
+    # stable for large logits
+    assert float(multilabel_loss(t([[-100.0, 0, 0]]), t([[1, 0, 0]]))) == pytest.approx(100.0)
+
+
+def test_distance_hand_computed():
+    pred = t([[3.0, 0.5, 7.0], [1.0, 2.0, 4.0]], grad=True)
+    target = t([[5.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    mask = t([[1, 0, 0], [0, 0, 1]])
+    loss = distance_loss(pred, target, mask)
+    assert loss.item() == pytest.approx((2.0 + 4.0) / 2)
+    loss.backward()
+    np.testing.assert_allclose(pred.grad.numpy(), [[-0.5, 0, 0], [0, 0, 0.5]])
+    assert distance_loss(pred, target, torch.zeros(2, 3)) is None
+    # a view's (N, K, 1, 1) output is accepted
+    assert float(distance_loss(pred.detach().reshape(2, 3, 1, 1), target, mask)) == pytest.approx(3.0)
+
+
+def test_turning_class_with_target_zero_is_supervised():
+    """The paper's sign(y) |f - y| drops a target of 0 (sign(0) = 0); the explicit mask does not."""
+    pred = t([[1.0, 0.5, 9.0]], grad=True)
+    target = t([[0.0, 0.0, 0.0]])          # a 'left' standard view: distance 0 by definition
+    mask = t([[0, 1, 0]])
+    loss = distance_loss(pred, target, mask)
+    assert loss.item() == pytest.approx(0.5)
+    loss.backward()
+    assert pred.grad[0, 1] == pytest.approx(1.0)
+    paper = (torch.sign(target) * (pred - target).abs()).sum()
+    assert paper.item() == 0.0  # what the literal formula would have learned from it: nothing
+
+
+def test_top1_hand_computed():
+    f = t([[1.0, 2.0, 3.0], [5.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    target = torch.tensor([2, -1, 0])
+    expect = [-math.log(math.exp(3) / (math.exp(1) + math.exp(2) + math.exp(3))), math.log(3.0)]
+    assert float(top1_loss(f, target)) == pytest.approx(sum(expect) / 2, abs=1e-6)  # -1 ignored
+    assert top1_loss(f, torch.tensor([-1, -1, -1])) is None
+    # the paper's form: -sum_k sign(y_k)(y_k+1) log p_k with y = (-1, -1, 1) is twice this
+    y = t([[-1, -1, 1]])
+    paper = -(torch.sign(y) * (y + 1) * torch.log_softmax(f[:1], dim=1)).sum()
+    assert float(paper) == pytest.approx(2 * expect[0], abs=1e-6)
+
+
+def test_balancer_weights_are_inverse_to_running_magnitude():
+    b = LossBalancer(("ml", "distance", "top1"), momentum=0.5)
+    assert b.weights() == {"ml": 1.0, "distance": 1.0, "top1": 1.0}
+    losses = {"ml": t(2.0), "distance": t(8.0), "top1": t(0.5)}
+    total, w = b.combine(losses)
+    assert w == pytest.approx({"ml": 3.5 / 2, "distance": 3.5 / 8, "top1": 3.5 / 0.5})
+    assert float(total) == pytest.approx(10.5)  # each term 3.5; the sum keeps the raw magnitude
+    _, w = b.combine({"ml": t(4.0), "distance": None, "top1": t(0.5)})
+    assert b.ema == pytest.approx({"ml": 3.0, "distance": 8.0, "top1": 0.5})  # distance untouched
+    mean = (3.0 + 8.0 + 0.5) / 3
+    assert w == pytest.approx({"ml": mean / 3.0, "distance": mean / 8.0, "top1": mean / 0.5})
+    b2 = LossBalancer()
+    b2.load_state_dict(b.state_dict())
+    assert b2.weights() == pytest.approx(b.weights())
+
+
+def test_tracenet_loss_on_sampled_views_trains_every_head():
+    torch.manual_seed(0)
+    net = build_model(TraceNetConfig(backbone="mobilenetv2", width_mult=0.5)).train()
+    rng = np.random.default_rng(0)
+    views = sample_views((314, 628), PartialLabel(2, 450.0, 160.0, 0.0), rng) + \
+        sample_views((314, 628), PartialLabel(0, 300.0, 120.0, 12.0), rng)
+    targets = targets_to_torch(stack_targets(views))
+    out = net(torch.randn(len(views), 3, 224, 224))
+    loss_fn = TraceNetLoss()
+    total, parts, w = loss_fn(out, targets)
+    assert set(parts) == {"ml", "distance", "top1"} and all(v is not None and v > 0 for v in parts.values())
+    # distance: the two standard views, one a 'right' class with target 0
+    d = out["distance"].detach().reshape(-1, 3)
+    s_rows = [i for i, v in enumerate(views) if v.kind == "S"]
+    expect = (abs(float(d[s_rows[0], 2]) - 0.0) + abs(float(d[s_rows[1], 0]) - 12.0)) / 2
+    assert parts["distance"] == pytest.approx(expect, rel=1e-5)
+    total.backward()
+    for head in (net.attention, net.distance, net.top1):
+        assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in head.parameters())
+
+
+def test_ablation_leaves_branches_with_zero_not_missing_gradients():
+    torch.manual_seed(0)
+    net = build_model(TraceNetConfig(backbone="mobilenetv2", width_mult=0.5)).train()
+    views = sample_views((314, 628), PartialLabel(1, 200.0, 160.0, 0.0), np.random.default_rng(0), ("P", "N"))
+    out = net(torch.randn(len(views), 3, 224, 224))
+    total, parts, _ = TraceNetLoss(branches=("top1",))(out, targets_to_torch(stack_targets(views)))
+    assert set(parts) == {"top1"}
+    total.backward()
+    assert all(p.grad is not None for p in net.parameters())   # what DDP needs
+    assert all(float(p.grad.abs().sum()) == 0 for p in net.distance.parameters())
+    assert any(float(p.grad.abs().sum()) > 0 for p in net.top1.parameters())

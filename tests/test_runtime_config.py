@@ -1,0 +1,103 @@
+"""runtime.toml: defaults, the documented default file, and one-line errors naming the key."""
+import dataclasses
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from runtime.config import ConfigError, RuntimeConfig, load_config, parse_config, to_toml
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def test_documented_default_file_is_exactly_the_defaults():
+    cfg = load_config(REPO / "systemd" / "runtime.toml")
+    assert dataclasses.replace(cfg, origin="x") == dataclasses.replace(RuntimeConfig(), origin="x")
+
+
+def test_every_field_is_in_the_documented_file():
+    text = (REPO / "systemd" / "runtime.toml").read_text()
+    for section in ("model", "camera", "filter", "can", "heartbeat", "deadline", "debug"):
+        assert f"[{section}]" in text
+        for f in dataclasses.fields(type(getattr(RuntimeConfig(), section))):
+            if f.name != "bus":
+                assert f"\n{f.name} = " in text, f"[{section}] {f.name} is not documented in systemd/runtime.toml"
+
+
+def test_empty_file_is_all_defaults(tmp_path):
+    p = tmp_path / "runtime.toml"
+    p.write_text("")
+    cfg = load_config(p)
+    assert cfg.model.threads == 1 and cfg.heartbeat.rate_hz == 10.0 and cfg.camera.source == "/dev/video0"
+
+
+def test_values_and_relative_paths(tmp_path):
+    p = tmp_path / "conf" / "runtime.toml"
+    p.parent.mkdir()
+    p.write_text('[model]\npath = "m.onnx"\nthreads = 2\n[camera]\nsource = "drive"\nfps = 30\ncrop = [0, 10, 600, 300]\n'
+                 '[can]\ninterface = "virtual"\nchannel = "x"\nreceive_own_messages = false\nsend_retries = 3\n'
+                 '[filter]\nk = 2\nn = 4\n')
+    cfg = load_config(p)
+    assert cfg.model.path == str(tmp_path / "conf" / "m.onnx")
+    assert cfg.camera.source == str(tmp_path / "conf" / "drive")
+    assert cfg.camera.fps == 30.0 and isinstance(cfg.camera.fps, float)
+    assert cfg.camera.crop == (0, 10, 600, 300)
+    # python-can kwargs pass through; the runtime's own keys do not
+    assert cfg.can.bus == {"interface": "virtual", "channel": "x", "receive_own_messages": False}
+    assert cfg.can.send_retries == 3
+    assert (cfg.filter.k, cfg.filter.n) == (2, 4)
+
+
+def test_round_trip_through_toml():
+    import tomllib
+
+    cfg = parse_config({"camera": {"source": "/data/drive", "crop": [1, 2, 3, 4]}, "can": {"channel": "can1"},
+                        "debug": {"snapshot_dir": "/var/lib/tracenet/snap"}}, "x")
+    again = parse_config(tomllib.loads(to_toml(cfg)), "x")
+    assert again == cfg
+
+
+@pytest.mark.parametrize("text, key", [
+    ("[filter]\nk = 9\n", "[filter] k"),
+    ("[filter]\nk = 0\n", "[filter] k"),
+    ("[camera]\nfps = 'fast'\n", "[camera] fps"),
+    ("[camera]\nfsp = 25\n", "[camera] fsp"),
+    ("[camera]\ncrop = [1, 2, 3]\n", "[camera] crop"),
+    ("[camera]\nkind = 'webcam'\n", "[camera] kind"),
+    ("[camera]\nstereo_side_by_side = 1\n", "[camera] stereo_side_by_side"),
+    ("[model]\nthreads = 1.5\n", "[model] threads"),
+    ("[model]\nsha256 = 'abc'\n", "[model] sha256"),
+    ("[heartbeat]\nrate_hz = 0\n", "[heartbeat] rate_hz"),
+    ("[deadline]\nstale_frame_ms = -1\n", "[deadline] stale_frame_ms"),
+    ("[can]\ndefault_intent = 'up'\n", "[can] default_intent"),
+    ("[can]\nsend_retries = -1\n", "[can] send_retries"),
+    ("[camara]\nfps = 25\n", "[camara]"),
+    ("model = 3\n", "[model]"),
+])
+def test_invalid_config_names_the_key(tmp_path, text, key):
+    p = tmp_path / "runtime.toml"
+    p.write_text(text)
+    with pytest.raises(ConfigError) as e:
+        load_config(p)
+    msg = str(e.value)
+    assert key in msg and str(p) in msg and "\n" not in msg
+
+
+def test_bad_toml_and_missing_file(tmp_path):
+    p = tmp_path / "runtime.toml"
+    p.write_text("[model\npath = 1\n")
+    with pytest.raises(ConfigError, match="invalid TOML"):
+        load_config(p)
+    with pytest.raises(ConfigError, match="not found"):
+        load_config(tmp_path / "nope.toml")
+
+
+def test_cli_prints_one_line_error_and_exits_1(tmp_path):
+    p = tmp_path / "runtime.toml"
+    p.write_text("[filter]\nk = 7\nn = 5\n")
+    r = subprocess.run([sys.executable, "-m", "tracenet.cli", "run", "--config", str(p)], capture_output=True,
+                       text=True, cwd=REPO, timeout=60)
+    assert r.returncode == 1
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert lines == [f"error: {p}: [filter] k = 7 must be in [1, [filter] n (5)]"]

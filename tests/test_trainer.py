@@ -1,0 +1,106 @@
+"""Training: epochs, atomic checkpoints, exact resume after a kill, metrics and curves, DDP."""
+import csv
+import os
+import subprocess
+import sys
+
+import pytest
+import torch
+
+from tests.train_factory import make_labelled_drives
+from train.checkpoint import read_payload
+from train.trainer import TrainConfig, train
+
+TINY = {"backbone": "mobilenetv2", "width_mult": 0.25, "att_hidden": 16, "dist_hidden": 8}
+
+
+def cfg(tmp_path, out, **kw):
+    index = tmp_path / "labels" / "labels-index.json"
+    if not index.exists():
+        make_labelled_drives(tmp_path)
+    base = dict(labels=str(index), out=str(tmp_path / out), epochs=2, steps_per_epoch=2, batch_size=4,
+                warmup_steps=1, straight_keep=1.0, augment="none", val_fraction=0.3, threads=1, model=dict(TINY))
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+def weights(path):
+    return read_payload(path)["model"]
+
+
+def test_train_writes_checkpoint_metrics_and_curves(tmp_path):
+    last = train(cfg(tmp_path, "a"), progress=False)
+    p = read_payload(last)
+    assert p["epoch"] == 1 and p["model_args"]["backbone"] == "mobilenetv2"
+    rows = list(csv.DictReader(open(tmp_path / "a" / "metrics.csv")))
+    assert [r["epoch"] for r in rows] == ["1", "2"]
+    assert float(rows[0]["loss_top1"]) > 0
+    assert (tmp_path / "a" / "learning-curves.png").stat().st_size > 1000
+    assert not list((tmp_path / "a").glob("*.tmp"))
+
+
+def test_resume_after_kill_equals_uninterrupted(tmp_path):
+    train(cfg(tmp_path, "full", epochs=3), progress=False)
+    # A run killed after its first epoch left last.pt for epoch 1: emulate it by training one
+    # epoch of the same schedule's length, then resume with the full schedule.
+    train(cfg(tmp_path, "cut", epochs=3, _stop_after_epochs=1), progress=False)
+    resumed = train(cfg(tmp_path, "cut", epochs=3), resume=True, progress=False)
+    a, b = weights(tmp_path / "full" / "last.pt"), weights(resumed)
+    assert read_payload(resumed)["epoch"] == 2
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+    rows = list(csv.DictReader(open(tmp_path / "cut" / "metrics.csv")))
+    assert [r["epoch"] for r in rows] == ["1", "2", "3"]
+
+
+def test_same_seed_same_weights_other_seed_differs(tmp_path):
+    a = weights(train(cfg(tmp_path, "s1", epochs=1), progress=False))
+    b = weights(train(cfg(tmp_path, "s2", epochs=1), progress=False))
+    c = weights(train(cfg(tmp_path, "s3", epochs=1, seed=5), progress=False))
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert any(not torch.equal(a[k], c[k]) for k in a if a[k].is_floating_point())
+
+
+def test_bad_branches_rejected(tmp_path):
+    with pytest.raises(ValueError, match="branches"):
+        cfg(tmp_path, "x", branches="T+Q").branch_names()
+
+
+@pytest.mark.slow
+def test_ddp_two_cpu_processes_agree(tmp_path):
+    """torchrun with 2 gloo processes: rank 0's checkpoint equals rank 1's in-memory replica."""
+    import json
+
+    c = cfg(tmp_path, "ddp", epochs=1)
+    script = tmp_path / "ddp_train.py"
+    # Each rank saves its own replica after training, so the test can compare them.
+    script.write_text(r"""
+import json, os, sys, torch
+import train.trainer as T
+cfg = T.TrainConfig(**json.loads(sys.argv[1]))
+import torch.distributed as dist
+real_destroy = dist.destroy_process_group
+def keep(*a, **k):
+    pass
+dist.destroy_process_group = keep
+captured = {}
+real_ddp = torch.nn.parallel.DistributedDataParallel
+def wrap(m, *a, **k):
+    captured["m"] = m
+    return real_ddp(m, *a, **k)
+torch.nn.parallel.DistributedDataParallel = wrap
+T.train(cfg, progress=False)
+torch.save(captured["m"].state_dict(), os.path.join(cfg.out, f"rank{os.environ['RANK']}.pt"))
+real_destroy()
+""")
+    env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=os.getcwd())
+    r = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2", "--master-port",
+                        "29533", str(script), json.dumps(c.__dict__)], capture_output=True, text=True, env=env,
+                       timeout=240)
+    assert r.returncode == 0, r.stderr[-2000:]
+    r0 = torch.load(tmp_path / "ddp" / "rank0.pt")
+    r1 = torch.load(tmp_path / "ddp" / "rank1.pt")
+    for k in r0:
+        assert torch.allclose(r0[k].float(), r1[k].float(), atol=1e-6), k
+    saved = read_payload(tmp_path / "ddp" / "last.pt")["model"]
+    assert all(torch.equal(saved[k], r0[k]) for k in saved)

@@ -1,0 +1,160 @@
+"""The Path Sampler's guarantees, the per-kind supervision, mirroring and straight downsampling."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from train.model.config import CLASSES
+from train.views import (MIRROR, PartialLabel, View, crop, downsample_straight, mirror_image, mirror_label,
+                         negative_view, safe_zone, sample_views, stack_targets, standard_view)
+
+S = 224
+ZONE = (90, 160)
+
+
+def inside(box, hw):
+    x0, y0, x1, y1 = box
+    return 0 <= x0 and 0 <= y0 and x1 <= hw[1] and y1 <= hw[0]
+
+
+def contains(outer, inner):
+    return outer[0] <= inner[0] and outer[1] <= inner[1] and outer[2] >= inner[2] and outer[3] >= inner[3]
+
+
+def disjoint(a, b):
+    return a[2] <= b[0] or b[2] <= a[0] or a[3] <= b[1] or b[3] <= a[1]
+
+
+def any_negative_fits(hw, zone):
+    """Brute force: does any in-image S x S crop avoid the zone?"""
+    x0 = np.arange(hw[1] - S + 1)[:, None]
+    y0 = np.arange(hw[0] - S + 1)[None, :]
+    ok = (x0 + S <= zone[0]) | (x0 >= zone[2]) | (y0 + S <= zone[1]) | (y0 >= zone[3])
+    return bool(ok.any())
+
+
+frames = st.tuples(st.integers(224, 480), st.integers(224, 900)).flatmap(
+    lambda hw: st.tuples(st.just(hw), st.builds(
+        PartialLabel, st.integers(0, 2), st.floats(-30, hw[1] + 30), st.floats(-30, hw[0] + 30),
+        st.floats(0, 15)), st.integers(0, 2**32 - 1)))
+
+
+@settings(max_examples=300, deadline=None)
+@given(frames)
+def test_sampler_guarantees(frame):
+    hw, label, seed = frame
+    rng = np.random.default_rng(seed)
+    zone = safe_zone(hw, label, ZONE)
+    assert inside(zone, hw) and zone[2] - zone[0] == 160 and zone[3] - zone[1] == 90
+    views = sample_views(hw, label, rng)
+    kinds = [v.kind for v in views]
+    assert kinds[:2] == ["S", "P"]
+    assert ("N" in kinds) == any_negative_fits(hw, zone)
+    for v in views:
+        assert v.size == S and inside(v.box, hw), v
+        if v.kind == "S":
+            assert v.box[3] == hw[0]                          # reaches the image bottom
+            centred = abs(v.x0 + S / 2 - label.u) <= 0.5
+            clamped = v.x0 in (0, hw[1] - S)
+            assert centred or clamped
+        elif v.kind == "P":
+            assert contains(v.box, zone)
+        else:
+            assert disjoint(v.box, zone)
+        if 0 <= label.u < hw[1] and 0 <= label.v < hw[0]:   # the centre itself: in P and S(x), never in N
+            inside_view = v.x0 <= label.u < v.x0 + S and v.y0 <= label.v < v.y0 + S
+            assert inside_view == (v.kind == "P") or v.kind == "S"
+
+
+def test_supervision_per_view_kind():
+    label = PartialLabel(CLASSES.index("left"), 300.0, 150.0, 0.0)
+    views = sample_views((314, 628), label, np.random.default_rng(0), kinds=("S", "P", "N"))
+    t = {v.kind: v.targets for v in views}
+    assert set(t) == {"S", "P", "N"}
+    np.testing.assert_array_equal(t["S"]["ml"], [0, 1, 0])
+    np.testing.assert_array_equal(t["P"]["ml"], [0, 1, 0])
+    np.testing.assert_array_equal(t["N"]["ml"], [0, -1, 0])      # partial negative only
+    np.testing.assert_array_equal(t["S"]["dist_mask"], [0, 1, 0])  # turning class, target 0: supervised
+    np.testing.assert_array_equal(t["S"]["dist"], [0, 0, 0])
+    np.testing.assert_array_equal(t["P"]["dist_mask"], [0, 0, 0])
+    np.testing.assert_array_equal(t["N"]["dist_mask"], [0, 0, 0])
+    assert (t["S"]["top1"], t["P"]["top1"], t["N"]["top1"]) == (1, 1, -1)
+    batch = stack_targets(views)
+    assert batch["ml"].shape == (3, 3) and batch["top1"].dtype == np.int64
+    straight = sample_views((314, 628), PartialLabel(0, 320.0, 100.0, 14.2), np.random.default_rng(0), ("S",))[0]
+    np.testing.assert_allclose(straight.targets["dist"], [14.2, 0, 0], rtol=1e-6)
+
+
+def test_equal_proportions_and_random_positions():
+    rng = np.random.default_rng(1)
+    label = PartialLabel(0, 320.0, 150.0, 10.0)
+    views = [v for _ in range(400) for v in sample_views((314, 628), label, rng)]
+    counts = {k: sum(v.kind == k for v in views) for k in "SPN"}
+    assert counts == {"S": 400, "P": 400, "N": 400}
+    pos = np.array([(v.x0, v.y0) for v in views if v.kind == "P"])
+    zone = safe_zone((314, 628), label, ZONE)
+    # positives cover the whole feasible range of corners, not one fixed crop
+    assert pos[:, 0].min() == zone[2] - S and pos[:, 0].max() == zone[0]
+    assert pos[:, 1].min() == 0 and pos[:, 1].max() == 90
+    assert len({tuple(p) for p in pos}) > 200
+
+
+def test_no_negative_when_nothing_avoids_the_zone():
+    label = PartialLabel(1, 112.0, 112.0, 0.0)
+    assert negative_view((224, 224), label, np.random.default_rng(0)) is None
+    assert [v.kind for v in sample_views((224, 224), label, np.random.default_rng(0))] == ["S", "P"]
+
+
+def test_safe_zone_is_clamped_into_the_image():
+    assert safe_zone((314, 628), PartialLabel(0, 5.0, 300.0, 1.0), ZONE) == (0, 224, 160, 314)
+    assert safe_zone((314, 628), PartialLabel(0, 620.0, -3.0, 1.0), ZONE) == (468, 0, 628, 90)
+
+
+def test_small_image_and_bad_kind_are_refused():
+    with pytest.raises(ValueError, match="smaller"):
+        sample_views((200, 628), PartialLabel(0, 1.0, 1.0, 1.0), np.random.default_rng(0))
+    with pytest.raises(ValueError, match="kind"):
+        sample_views((314, 628), PartialLabel(0, 1.0, 1.0, 1.0), np.random.default_rng(0), kinds=("X",))
+    with pytest.raises(ValueError, match="direction"):
+        PartialLabel.from_direction("back", 1, 2, 3)
+
+
+def test_crop_takes_the_views_pixels():
+    img = np.arange(314 * 628 * 3, dtype=np.int64).reshape(314, 628, 3)
+    v = View("P", 17, 33, 224)
+    c = crop(img, v)
+    assert c.shape == (224, 224, 3)
+    assert (c[0, 0] == img[33, 17]).all() and (c[-1, -1] == img[33 + 223, 17 + 223]).all()
+
+
+def test_mirror_swaps_left_right_and_mirrors_u():
+    assert [CLASSES[m] for m in MIRROR] == ["straight", "right", "left"]
+    w = 628
+    for c, expect in [(0, 0), (1, 2), (2, 1)]:
+        m = mirror_label(PartialLabel(c, 100.0, 150.0, 7.0), w)
+        assert (m.cls, m.u, m.v, m.distance_m) == (expect, 527.0, 150.0, 7.0)
+        assert mirror_label(m, w) == PartialLabel(c, 100.0, 150.0, 7.0)
+    img = np.random.default_rng(0).integers(0, 255, (314, w, 3), dtype=np.uint8)
+    mir = mirror_image(img)
+    assert (mir[150, 527] == img[150, 100]).all() and mir.flags["C_CONTIGUOUS"]
+    # the standard view of the mirrored frame is the mirror of the standard view
+    lab = PartialLabel(2, 201.0, 150.0, 3.0)
+    x0, _ = standard_view((314, w), lab)
+    mx0, _ = standard_view((314, w), mirror_label(lab, w))
+    assert abs(mx0 - (w - S - x0)) <= 1
+    np.testing.assert_array_equal(crop(mir, View("S", mx0, 90, S)), mirror_image(crop(img, View("S", w - S - mx0, 90, S))))
+
+
+def test_downsample_straight_keeps_turns_and_a_sixth_of_straight():
+    rng = np.random.default_rng(0)
+    classes = rng.choice(3, size=6000, p=[0.9, 0.05, 0.05])
+    kept = downsample_straight(classes, keep=1 / 6, seed=7)
+    n_straight = int((classes == 0).sum())
+    assert set(np.flatnonzero(classes != 0)) <= set(kept)
+    assert int((classes[kept] == 0).sum()) == round(n_straight / 6)
+    assert np.all(np.diff(kept) > 0)
+    np.testing.assert_array_equal(kept, downsample_straight(classes, keep=1 / 6, seed=7))
+    assert not np.array_equal(kept, downsample_straight(classes, keep=1 / 6, seed=8))
+    assert len(downsample_straight(classes, keep=1.0)) == len(classes)

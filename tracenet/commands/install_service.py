@@ -1,0 +1,114 @@
+"""tracenet install-service: lay out the runtime on a robot (or into a staging root for an image).
+
+Files, each under --root (default /):
+  PREFIX/venv/                         a virtual environment with the robot part (no torch), or a
+                                       link to an existing one (--venv PATH)
+  CONFIG_DIR/runtime.toml              the documented default configuration (kept if present);
+                                       with --model, its path and SHA-256 pin
+  /var/lib/tracenet/model.onnx         --model, copied
+  /etc/systemd/system/tracenet-runtime.service
+  /etc/systemd/network/80-can0.network (and 80-vcan0.netdev/.network with --vcan)
+  /usr/lib/sysusers.d/tracenet.conf    the dedicated user, in the video group
+It runs nothing as root; it prints the systemctl steps to finish.
+"""
+HELP = "install the runtime daemon as a systemd service (venv, config, units)"
+
+
+def add_arguments(p):
+    p.add_argument("--root", default="/", help="install into this root folder (staging/tests; default /)")
+    p.add_argument("--prefix", default="/opt/tracenet", help="where the venv lives on the robot (default %(default)s)")
+    p.add_argument("--config-dir", default="/etc/tracenet", help="configuration folder (default %(default)s)")
+    p.add_argument("--venv", default=None, metavar="PATH",
+                   help="link this existing virtual environment instead of creating one with pip")
+    p.add_argument("--model", default=None, help="copy this ONNX model in and pin its SHA-256 in the config")
+    p.add_argument("--vcan", action="store_true", help="also install the vcan0 netdev (bench machines)")
+    p.add_argument("--force", action="store_true", help="overwrite an existing runtime.toml")
+
+
+def _stage(root, path):
+    from pathlib import Path
+
+    return Path(root) / str(path).lstrip("/")
+
+
+def run(args) -> int:
+    import os
+    import re
+    import shutil
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from runtime.drivelog import atomic_write_text
+
+    repo = Path(__file__).resolve().parents[2]
+    units = repo / "systemd"
+    if not (units / "tracenet-runtime.service").is_file():
+        raise OSError(f"{units}: the systemd/ folder of the source tree is missing")
+    for opt in ("prefix", "config_dir"):
+        if not str(getattr(args, opt)).startswith("/"):
+            raise ValueError(f"--{opt.replace('_', '-')} must be an absolute path on the robot")
+    root, prefix, confdir = Path(args.root), args.prefix.rstrip("/"), args.config_dir.rstrip("/")
+    written = []
+
+    def put(path, text, mode=0o644):
+        dest = _stage(root, path)
+        atomic_write_text(dest, text)
+        os.chmod(dest, mode)
+        written.append(dest)
+
+    # 1. the virtual environment
+    venv = _stage(root, f"{prefix}/venv")
+    if args.venv:
+        src = Path(args.venv).resolve()
+        if not (src / "bin" / "python").exists():
+            raise OSError(f"{src}: not a virtual environment (no bin/python)")
+        venv.parent.mkdir(parents=True, exist_ok=True)
+        if venv.is_symlink() or venv.exists():
+            if not venv.is_symlink():
+                raise OSError(f"{venv}: exists and is not a link; remove it or leave out --venv")
+            venv.unlink()
+        venv.symlink_to(src)
+        print(f"venv: {venv} -> {src}")
+    elif not (venv / "bin" / "tracenet").exists():
+        print(f"venv: creating {venv} and installing {repo} (robot part, no torch) ...", flush=True)
+        subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True)
+        subprocess.run([str(venv / "bin" / "pip"), "install", "-q", str(repo)], check=True)
+    else:
+        print(f"venv: {venv} already there")
+
+    # 2. the model and the configuration
+    config_path = _stage(root, f"{confdir}/runtime.toml")
+    text = (units / "runtime.toml").read_text()
+    if args.model:
+        from runtime.inference import ModelSession, sha256_file
+
+        ModelSession(args.model, warmup_runs=1)  # refuse to install a model the daemon would refuse
+        dest = _stage(root, "/var/lib/tracenet/model.onnx")
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(args.model, dest)
+        written.append(dest)
+        text = re.sub(r'(?m)^sha256 = ""', f'sha256 = "{sha256_file(dest)}"', text, count=1)
+    if config_path.exists() and not args.force:
+        print(f"config: {config_path} kept (--force overwrites it)")
+    else:
+        put(f"{confdir}/runtime.toml", text)
+
+    # 3. the units, with the paths of this install
+    service = (units / "tracenet-runtime.service").read_text()
+    service = service.replace("/opt/tracenet", prefix).replace("/etc/tracenet", confdir)
+    put("/etc/systemd/system/tracenet-runtime.service", service)
+    put("/etc/systemd/network/80-can0.network", (units / "80-can0.network").read_text())
+    if args.vcan:
+        put("/etc/systemd/network/80-vcan0.netdev", (units / "80-vcan0.netdev").read_text())
+        put("/etc/systemd/network/80-vcan0.network", (units / "80-vcan0.network").read_text())
+    put("/usr/lib/sysusers.d/tracenet.conf", (units / "tracenet.sysusers").read_text())
+    docs = repo / "docs" / "runtime.md"
+    if docs.is_file():
+        put(f"{prefix}/docs/runtime.md", docs.read_text())
+
+    for w in written:
+        print(f"wrote {w}")
+    print("to finish (as root): systemd-sysusers && systemctl daemon-reload && systemctl restart systemd-networkd"
+          " && systemctl enable --now tracenet-runtime.service")
+    return 0

@@ -1,0 +1,35 @@
+"""tracenet run: the on-robot daemon (camera -> ONNX Runtime -> CAN), as systemd starts it."""
+HELP = "run the on-robot daemon: camera frames in, CAN commands out"
+DESCRIPTION = ("Run the TraceNet runtime daemon with a TOML configuration (docs/runtime.md). "
+               "Stops on SIGTERM/SIGINT (the last command sent is a stop), at the end of a file source, "
+               "or after --max-frames / --duration.")
+
+
+def add_arguments(p):
+    p.add_argument("--config", default="/etc/tracenet/runtime.toml", help="runtime.toml (default: %(default)s)")
+    p.add_argument("--max-frames", type=int, default=None, help="stop after this many processed frames (tests)")
+    p.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
+    p.add_argument("--stats", default=None, help="write the run's counters and latencies (JSON) here at exit")
+    p.add_argument("--check", action="store_true",
+                   help="only validate the configuration and load the model, then exit (0 = good)")
+
+
+def run(args) -> int:
+    from dataclasses import replace
+
+    from runtime.config import load_config
+
+    cfg = load_config(args.config)
+    if args.stats:
+        cfg = replace(cfg, debug=replace(cfg.debug, stats_path=args.stats))
+    if args.check:
+        from runtime.inference import ModelSession
+
+        m = cfg.model
+        s = ModelSession(m.path, m.threads, m.providers, m.sha256, None, m.warmup_runs)
+        print(f"{args.config}: configuration valid; model {m.path} loads ({s.width}x{s.height} "
+              f"{s.layout.input.layout}, classes {', '.join(s.layout.classes)})")
+        return 0
+    from runtime.daemon import Daemon
+
+    return Daemon(cfg, max_frames=args.max_frames, duration_s=args.duration).run()

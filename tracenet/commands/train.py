@@ -1,0 +1,53 @@
+"""tracenet train LABELS --out DIR: TraceNet from partial labels (see train/trainer.py)."""
+HELP = "train TraceNet on partial labels from `tracenet label`"
+DESCRIPTION = ("Train TraceNet on the partial labels written by `tracenet label`. Runs on CPU cores, or on several "
+               "processes under torchrun (DistributedDataParallel). Writes last.pt (every epoch, atomically), "
+               "metrics.csv and learning-curves.png to --out.")
+
+
+def add_arguments(p):
+    p.add_argument("labels", help="labels-index.json written by `tracenet label` (or its folder)")
+    p.add_argument("--out", default="runs/train", help="output folder (default: %(default)s)")
+    p.add_argument("--backbone", default="mobilenetv2", help="vgg16 | mobilenetv2 | efficientnet_lite0")
+    p.add_argument("--width", type=float, default=1.0, help="width multiplier of the light backbones")
+    p.add_argument("--pretrained", default=None,
+                   help="'imagenet' (weights shipped in an installed package) or a local state-dict file")
+    p.add_argument("--epochs", type=int, default=10)
+    p.add_argument("--steps", type=int, default=100, help="steps per epoch")
+    p.add_argument("--batch", type=int, default=32, help="views per step and process")
+    p.add_argument("--lr", type=float, default=1e-3)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--views", default="SPN", help="view kinds for the ablations: any of S, P, N")
+    p.add_argument("--branches", default="T+M+D", help="T, T+M or T+M+D")
+    p.add_argument("--augment", default="light", help="none | light | strong")
+    p.add_argument("--straight-keep", type=float, default=1 / 6, help="fraction of straight frames kept")
+    p.add_argument("--no-balance", action="store_true", help="sample frames uniformly, not class-balanced")
+    p.add_argument("--threads", type=int, default=0, help="torch threads (default: torch's choice)")
+    p.add_argument("--hold-out", action="append", default=[], metavar="DRIVE_NAME",
+                   help="leave this drive's labels out of training (repeatable)")
+    p.add_argument("--resume", action="store_true", help="continue from --out/last.pt")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def run(args) -> int:
+    from pathlib import Path
+
+    from train.trainer import TrainConfig, train
+
+    labels = Path(args.labels)
+    if labels.is_dir():
+        labels = labels / "labels-index.json"
+    if not labels.is_file():
+        raise FileNotFoundError(f"{labels}: no labels index (run `tracenet label` first)")
+    if not set(args.views) <= set("SPN") or not args.views:
+        raise ValueError(f"--views '{args.views}': use letters from S, P, N")
+    pretrained = None if args.pretrained in (None, "none") else args.pretrained
+    model = {"backbone": args.backbone, "width_mult": args.width, "pretrained": pretrained}
+    cfg = TrainConfig(labels=str(labels), out=args.out, epochs=args.epochs, steps_per_epoch=args.steps,
+                      batch_size=args.batch, lr=args.lr, seed=args.seed, straight_keep=args.straight_keep,
+                      class_balanced=not args.no_balance, views=args.views, branches=args.branches,
+                      augment=args.augment, threads=args.threads, hold_out=tuple(args.hold_out), model=model)
+    cfg.branch_names()
+    last = train(cfg, resume=args.resume, progress=not args.quiet)
+    print(f"checkpoint: {last}")
+    return 0

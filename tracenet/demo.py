@@ -1,0 +1,99 @@
+"""`tracenet demo`: the main job end to end on the synthetic campus, resumable.
+
+    campus ─► labels ─► train ─► export ─► evaluate ─► bench ─► report.md
+
+Each stage runs the real CLI in a subprocess (what a user would type) and leaves a stamp
+(`.stages/<name>.json`) holding its command.  A stage whose stamp matches its command, whose
+outputs exist, and whose upstream stages were not redone in this run is skipped; `--fresh`
+redoes everything.
+"""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from runtime.drivelog import atomic_write_text
+
+
+@dataclass
+class Stage:
+    name: str
+    args: list                  # tracenet CLI arguments
+    outputs: list               # paths that must exist afterwards
+    seconds: float = 0.0
+    skipped: bool = False
+    log: Path = field(default=None)
+
+
+def plan(out: Path, small: bool, seed: int = 0) -> list:
+    campus, labels, traind = out / "campus", out / "labels", out / "train"
+    n_demo = 3 if small else 5
+    demos = [str(campus / f"demo_{i:02d}") for i in range(n_demo)]
+    held_out = Path(demos[-1]).name
+    test = str(campus / "test_00")
+    sim = ["sim", "--out", str(campus), "--seed", str(seed), "--demo-drives", str(n_demo)]
+    if small:
+        sim.append("--small")
+    epochs, steps = (4, 30) if small else (12, 100)
+    model = out / "model.onnx"
+    return [
+        Stage("campus", sim, [campus / "world.json", Path(test) / "truth.jsonl"]),
+        Stage("labels", ["label", *demos, "--out", str(labels), "--seed", str(seed)],
+              [labels / "labels-index.json"]),
+        Stage("train", ["train", str(labels), "--out", str(traind), "--hold-out", held_out, "--epochs",
+                        str(epochs), "--steps", str(steps), "--seed", str(seed), "--quiet",
+                        "--backbone", "mobilenetv2", "--pretrained", "none"],
+              [traind / "last.pt"]),
+        Stage("export", ["export", str(traind / "last.pt"), "--out", str(model)], [model]),
+        Stage("evaluate", ["evaluate", str(traind / "last.pt"), demos[-1], test, "--out", str(out / "eval"),
+                           "--quiet", *(["--every", "2"] if small else [])],
+              [out / "eval" / "evaluation.json"]),
+        Stage("bench", ["bench", "--model", str(model), "--drive", test, "--out", str(out / "bench"),
+                        *(["--max-seconds", "20"] if small else ["--max-seconds", "60"])],
+              [out / "bench" / "bench.json"]),
+    ]
+
+
+def _stamp(out: Path, stage: Stage) -> Path:
+    return out / ".stages" / f"{stage.name}.json"
+
+
+def run_stages(out: Path, stages, fresh: bool = False, python=sys.executable) -> list:
+    upstream_redone = False
+    for st in stages:
+        stamp = _stamp(out, st)
+        current = (not fresh and not upstream_redone and stamp.exists()
+                   and json.loads(stamp.read_text()).get("args") == st.args
+                   and all(Path(p).exists() for p in st.outputs))
+        if current:
+            st.skipped = True
+            print(f"[{st.name}] up to date, skipped", flush=True)
+            continue
+        print(f"[{st.name}] tracenet {' '.join(st.args)}", flush=True)
+        st.log = out / "logs" / f"{st.name}.log"
+        st.log.parent.mkdir(parents=True, exist_ok=True)
+        t0 = time.time()
+        with open(st.log, "w") as log:
+            proc = subprocess.Popen([python, "-m", "tracenet.cli", *st.args], stdout=subprocess.PIPE,
+                                    stderr=subprocess.STDOUT, text=True, bufsize=1)
+            for line in proc.stdout:  # progress goes to the terminal and to the log
+                log.write(line)
+                if "\r" not in line:
+                    sys.stdout.write(f"  {line}")
+            rc = proc.wait()
+        st.seconds = time.time() - t0
+        if rc != 0:
+            tail = st.log.read_text().strip().splitlines()[-1:] or ["(no output)"]
+            raise RuntimeError(f"stage '{st.name}' failed (exit {rc}): {tail[0]} — full log: {st.log}")
+        missing = [str(p) for p in st.outputs if not Path(p).exists()]
+        if missing:
+            raise RuntimeError(f"stage '{st.name}' did not write {', '.join(missing)}")
+        stamp.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(stamp, json.dumps({"args": st.args, "seconds": st.seconds, "finished": time.time()}))
+        upstream_redone = True
+        print(f"[{st.name}] done in {st.seconds:.0f} s", flush=True)
+    return stages

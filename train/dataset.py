@@ -1,0 +1,106 @@
+"""Training views from partially labelled frames: labels -> (images, targets) batches.
+
+One training example is a labelled frame: its image, its one demonstrated class, attention
+centre and distance.  A batch draws frames class-balanced (each class equally often, after
+the paper's straight downsampling), mirrors half of them (left <-> right), cuts one view of a
+kind drawn from S / P / N in equal proportions with the Path Sampler, and applies the
+appearance augmentation to the view.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from runtime.drivelog import read_drive
+from train.model.config import CLASSES
+from train.views import KINDS, PartialLabel, crop, mirror_image, mirror_label, sample_views, stack_targets
+
+
+@dataclass(frozen=True)
+class Example:
+    drive: int          # index into FrameStore.drives
+    frame: int          # index into that drive's images.txt
+    label: PartialLabel
+
+
+class FrameStore:
+    """Decoded frames by (drive, frame), cached in memory (uint8 BGR; ~0.6 MB per 628x314 frame)."""
+
+    def __init__(self, drive_paths):
+        self.drives = [read_drive(p) for p in drive_paths]
+        self._cache = {}
+
+    def image(self, drive: int, frame: int) -> np.ndarray:
+        key = (drive, frame)
+        img = self._cache.get(key)
+        if img is None:
+            img = self._cache[key] = self.drives[drive].image(frame)
+        return img
+
+
+def examples_from_labels(index_path):
+    """(drive paths, [Example]) from a `tracenet label` output (labels-index.json)."""
+    from train.labels.labelset import read_labels
+
+    paths, examples = [], []
+    for d, (drive_path, rows) in enumerate(read_labels(index_path)):
+        paths.append(Path(drive_path))
+        for r in rows:
+            examples.append(Example(d, int(r["frame"]), PartialLabel.from_direction(
+                r["direction"], r["u"], r["v"], r["distance_m"])))
+    return paths, examples
+
+
+def to_tensor(views_bgr, mean, std) -> torch.Tensor:
+    """List of (S, S, 3) uint8 BGR -> (N, 3, S, S) float, RGB, normalised with mean / std."""
+    x = np.stack(views_bgr)[..., ::-1].astype(np.float32) / 255.0    # (N, S, S, 3) RGB 0..1
+    x = (x - np.asarray(mean, np.float32)) / np.asarray(std, np.float32)
+    return torch.from_numpy(np.ascontiguousarray(x.transpose(0, 3, 1, 2)))  # (N, 3, S, S)
+
+
+class ViewSampler:
+    """Draws batches of views; deterministic given the numpy Generator passed to `batch`."""
+
+    def __init__(self, store: FrameStore, examples, view_size=224, kinds=KINDS, mirror=True,
+                 class_balanced=True, augmenter=None, mean=(0.485, 0.456, 0.406), std=(0.229, 0.224, 0.225)):
+        if not examples:
+            raise ValueError("no labelled frames to train on")
+        self.store, self.examples, self.size = store, list(examples), view_size
+        self.kinds, self.mirror, self.augmenter = tuple(kinds), mirror, augmenter
+        self.mean, self.std = mean, std
+        cls = np.array([e.label.cls for e in self.examples])
+        self.by_class = [np.flatnonzero(cls == c) for c in range(len(CLASSES))]
+        self.class_balanced = class_balanced
+
+    def class_counts(self) -> dict:
+        return {name: int(len(ix)) for name, ix in zip(CLASSES, self.by_class)}
+
+    def _draw_example(self, rng) -> Example:
+        if self.class_balanced:
+            present = [ix for ix in self.by_class if len(ix)]
+            ix = present[rng.integers(len(present))]
+            return self.examples[int(ix[rng.integers(len(ix))])]
+        return self.examples[int(rng.integers(len(self.examples)))]
+
+    def batch(self, rng, n: int):
+        crops, views = [], []
+        while len(views) < n:
+            ex = self._draw_example(rng)
+            img, label = self.store.image(ex.drive, ex.frame), ex.label
+            if self.mirror and rng.random() < 0.5:
+                img, label = mirror_image(img), mirror_label(label, img.shape[1])
+            kind = self.kinds[rng.integers(len(self.kinds))]
+            got = sample_views(img.shape[:2], label, rng, kinds=(kind,), size=self.size)
+            if not got:  # a negative view that does not fit this frame
+                continue
+            view = got[0]
+            pixels = crop(img, view)
+            if self.augmenter is not None:
+                pixels = self.augmenter(pixels, rng)
+            crops.append(np.ascontiguousarray(pixels))
+            views.append(view)
+        targets = {k: torch.from_numpy(v) for k, v in stack_targets(views).items()}
+        return to_tensor(crops, self.mean, self.std), targets, [v.kind for v in views]

@@ -1,0 +1,232 @@
+"""`tracenet evaluate`: the paper's tables on drive logs with truth.jsonl.
+
+Complete affordances (Tables 6 / 7) come from full-image inference through the one shared
+decoder (runtime/decode.py), exactly what the robot runs.  The model is a checkpoint (torch)
+or an exported ONNX file (ONNX Runtime via runtime.inference.ModelSession); both give
+(attention logits, distance maps) for a BGR frame and a ModelLayout.
+
+Drives are grouped by their meta.yaml `route`: "demo" drives are the familiar route, "test"
+the unfamiliar one; the generalisation gap (familiar - unfamiliar) is reported beside the tables.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from runtime.decode import decode
+from runtime.drivelog import atomic_write_text, read_drive
+from train.metrics import (CompleteAffordanceScore, StandardViewScore, complete_table_markdown,
+                           standard_table_markdown, truth_sets)
+
+# The paper's numbers, for the side-by-side columns (Tables 6, 7 and 1).
+PAPER = {
+    "familiar": {"direction": 88.2, "image": 74.3, "u": 1.53, "v": 0.52, "distance": 0.79},
+    "unfamiliar": {"direction": 80.9, "image": 66.2, "u": 1.25, "v": 0.37, "distance": 3.28},
+}
+
+
+class TorchPredictor:
+    """A checkpoint on the CPU: frame (BGR uint8) -> (attention (K,h,w), distance (K,hd,wd), top1)."""
+
+    def __init__(self, checkpoint, threads: int = 0):
+        import torch
+
+        from train.checkpoint import load_checkpoint
+
+        if threads:
+            torch.set_num_threads(threads)
+        self.torch = torch
+        self.model, self.cfg, _ = load_checkpoint(checkpoint)
+        self.model.eval()
+        self.classes = tuple(self.cfg.classes)
+        self.stride = self.model.stride
+        self._layouts = {}
+
+    def layout(self, hw):
+        if hw not in self._layouts:
+            self._layouts[hw] = self.model.layout(hw)
+        return self._layouts[hw]
+
+    def __call__(self, image_bgr):
+        from train.dataset import to_tensor
+
+        with self.torch.no_grad():
+            out = self.model(to_tensor([image_bgr], self.cfg.mean, self.cfg.std))
+        return (out["attention"][0].numpy(), out["distance"][0].numpy(), out["top1"][0].numpy(),
+                self.layout(tuple(image_bgr.shape[:2])))
+
+
+class OnnxPredictor:
+    """An exported model through the runtime's own session (full images only; no top-1 head)."""
+
+    def __init__(self, path, threads: int = 1):
+        from runtime.inference import ModelSession
+
+        self.session = ModelSession(path, threads=threads)
+        self.classes = self.session.layout.classes
+        self.stride = self.session.layout.attention.stride
+
+    def layout(self, hw):
+        return self.session.layout
+
+    def __call__(self, image_bgr):
+        s = self.session
+        if image_bgr.shape[:2] != (s.height, s.width):
+            import cv2
+
+            image_bgr = cv2.resize(image_bgr, (s.width, s.height), interpolation=cv2.INTER_AREA)
+        att, dist = s.run(image_bgr)
+        return att[0], dist[0], None, s.layout
+
+
+def load_predictor(model_path, threads: int = 0):
+    p = str(model_path)
+    return OnnxPredictor(p, threads or 1) if p.endswith(".onnx") else TorchPredictor(p, threads)
+
+
+def _group(drive) -> str:
+    route = str(drive.meta.get("route", "")).lower()
+    return {"demo": "familiar", "test": "unfamiliar"}.get(route, route or drive.name)
+
+
+def evaluate(model_path, drive_paths, out_dir, every: int = 1, threshold: float | None = None,
+             pictures: int = 6, threads: int = 0, progress: bool = True) -> dict:
+    """Score `model_path` on drives; write tables (Markdown + JSON) and pictures to out_dir."""
+    predictor = load_predictor(model_path, threads)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    results, groups = {}, {}
+    for path in drive_paths:
+        drive = read_drive(path)
+        if drive.truth is None:
+            raise ValueError(f"{path}: no truth.jsonl to evaluate against")
+        groups.setdefault(_group(drive), []).append(drive)
+    for group, drives in groups.items():
+        complete = CompleteAffordanceScore(predictor.classes, predictor.stride)
+        standard = StandardViewScore(predictor.classes, predictor.stride) if isinstance(predictor, TorchPredictor) else None
+        shown = []
+        frames = [(d, i) for d in drives for i in range(0, len(d), every)]
+        it = frames
+        if progress:
+            from tqdm import tqdm
+
+            it = tqdm(frames, desc=f"evaluate {group}", ncols=90, leave=False)
+        for drive, i in it:
+            img, row = drive.image(i), drive.truth[i]
+            att, dist, _, layout = predictor(img)
+            preds = decode(att, dist, layout, threshold)
+            complete.add(row, preds)
+            if standard is not None:
+                _standard_view(predictor, img, row, standard, threshold)
+            if len(shown) < pictures and i % max(1, len(drive) // pictures) == 0:
+                shown.append((drive, i, img, row, preds, att))
+        t = complete.table()
+        results[group] = {"complete": t, "drives": [str(d.root) for d in drives]}
+        if standard is not None and standard.n:
+            results[group]["standard_view"] = standard.table()
+        _pictures(out, group, shown, predictor.classes)
+    if "familiar" in results and "unfamiliar" in results:
+        f, u = results["familiar"]["complete"], results["unfamiliar"]["complete"]
+        results["generalisation_gap"] = {"direction_accuracy": f["direction_accuracy"] - u["direction_accuracy"],
+                                         "image_accuracy": f["image_accuracy"] - u["image_accuracy"]}
+    md = render_markdown(results)
+    atomic_write_text(out / "evaluation.md", md)
+    atomic_write_text(out / "evaluation.json", json.dumps(results, indent=2))
+    for group, r in results.items():
+        if "standard_view" in r:
+            _confusion_plot(out / f"confusion-{group}.png", r["standard_view"]["confusion"], predictor.classes, group)
+    return results
+
+
+def render_markdown(results: dict) -> str:
+    parts = []
+    for group, r in results.items():
+        if group == "generalisation_gap":
+            continue
+        parts.append(complete_table_markdown(r["complete"], f"Complete affordances, {group} "
+                                             f"({r['complete']['frames']} frames)", PAPER.get(group)))
+        if "standard_view" in r:
+            parts.append(standard_table_markdown(r["standard_view"], f"Standard views, {group}"))
+    if "generalisation_gap" in results:
+        g = results["generalisation_gap"]
+        parts.append(f"Generalisation gap (familiar - unfamiliar): direction-level "
+                     f"{100 * g['direction_accuracy']:.1f} points, image-level {100 * g['image_accuracy']:.1f} points "
+                     f"(paper: 7.3 / 8.1).\n")
+    return "\n".join(parts)
+
+
+def _standard_view(predictor, img, row, score, threshold):
+    """The demonstrated action's standard view (224, bottom of the image, centred on truth u)."""
+    classes = predictor.classes
+    action = row.get("action")
+    if action not in classes:
+        return
+    pos, scored, entry = truth_sets(row, classes)
+    c = classes.index(action)
+    if not pos[c]:
+        return
+    size = predictor.model.cfg.view_size
+    h, w = img.shape[:2]
+    x0 = int(np.clip(round(entry[c]["u"] - size / 2), 0, w - size))
+    y0 = h - size
+    view = np.ascontiguousarray(img[y0:y0 + size, x0:x0 + size])
+    att, dist, top1, layout = predictor(view)
+    preds = decode(att, dist, layout, threshold)
+    local = {"u": entry[c]["u"] - x0, "v": entry[c]["v"] - y0, "distance_m": entry[c]["distance_m"]}
+    score.add(c, top1, preds, local)
+
+
+def _pictures(out: Path, group: str, shown, classes):
+    """Predictions drawn on frames, and attention maps like the paper's Fig. 13."""
+    import cv2
+
+    from runtime.overlay import draw_affordances
+
+    for drive, i, img, row, preds, att in shown:
+        truth = [dict(a) for a in row["affordances"] if a.get("visible", True)]
+        pred = [{"direction": p.direction, "u": p.u, "v": p.v, "distance_m": p.distance_m}
+                for p in preds if p.exists]
+        canvas = draw_affordances(img.copy(), truth, "truth")
+        canvas = draw_affordances(canvas, pred, "prediction")
+        h, w = img.shape[:2]
+        maps = [canvas]
+        for c, name in enumerate(classes):
+            m = 1.0 / (1.0 + np.exp(-att[c]))
+            m = cv2.resize((m * 255).astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST)
+            heat = cv2.addWeighted(img, 0.45, cv2.applyColorMap(m, cv2.COLORMAP_JET), 0.55, 0)
+            cv2.putText(heat, f"{name} p={preds[c].probability:.2f}", (8, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.6,
+                        (255, 255, 255), 2, cv2.LINE_AA)
+            maps.append(heat)
+        grid = np.vstack([np.hstack(maps[:2]), np.hstack(maps[2:])])
+        name = f"{group}-{drive.name}-{i:06d}.png"
+        tmp = out / f".{name}.tmp.png"
+        cv2.imwrite(str(tmp), grid)
+        tmp.replace(out / name)
+
+
+def _confusion_plot(path: Path, confusion, classes, title):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    m = np.asarray(confusion, float)
+    norm = m / np.maximum(m.sum(axis=1, keepdims=True), 1)
+    fig, ax = plt.subplots(figsize=(3.8, 3.4))
+    ax.imshow(norm, cmap="Blues", vmin=0, vmax=1)
+    for r in range(len(classes)):
+        for c in range(len(classes)):
+            ax.text(c, r, f"{100 * norm[r, c]:.0f}%\n({int(m[r, c])})", ha="center", va="center",
+                    color="white" if norm[r, c] > 0.5 else "black", fontsize=8)
+    ax.set_xticks(range(len(classes)), classes)
+    ax.set_yticks(range(len(classes)), classes)
+    ax.set_xlabel("top-1 prediction")
+    ax.set_ylabel("truth (demonstrated action)")
+    ax.set_title(f"standard views, {title}")
+    fig.tight_layout()
+    tmp = str(path) + ".tmp.png"
+    fig.savefig(tmp, dpi=100)
+    plt.close(fig)
+    Path(tmp).replace(path)

@@ -1,0 +1,133 @@
+"""TraceNet's weakly-supervised losses, each with an explicit known / unknown mask (paper 3.2.1).
+
+multilabel_loss  sum_k |y_k| log(1 + exp(-y_k f_k))       y in {1, 0, -1}; 0 = unknown, no loss
+distance_loss    sum mask_k |f_k - y_k| / sum mask_k      the mask says which targets exist.  NOT
+                 the paper's sign(y_k) |f_k - y_k|: the paper sets turning classes' distance to
+                 0 and calls it "a valid supervision", but sign(0) = 0 silently drops it.
+top1_loss        softmax cross-entropy on views with a definite class; -1 (negative views) is
+                 ignored.  The paper's form -sum_k sign(y_k)(y_k + 1) log p_k is 2 x this
+                 (y_i = 1 weighs 2, y_k = -1 weighs 0), a constant the loss balancer absorbs.
+LossBalancer     w_i proportional to 1 / (running magnitude of loss i) (paper: weights "set
+                 reversely to the observed magnitude of three loss values").
+
+Reductions: multi-label and top-1 average over the views of the batch that carry any such
+supervision, distance over the supervised (view, class) entries, so each is "per supervised
+thing" whatever the batch mix.  A loss with nothing to supervise in a batch is None (not 0),
+so the balancer can leave its running magnitude alone.
+"""
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+
+
+def multilabel_loss(logits, y):
+    """logits (N, K) (global-max-pooled attention), y (N, K) in {1, 0, -1} -> scalar or None."""
+    y = y.to(logits.dtype)
+    known = y.abs()                                      # (N, K) 1 where supervised
+    views = known.amax(dim=1) > 0                        # (N,) views with any ml supervision
+    if not bool(views.any()):
+        return None
+    per_view = (known * F.softplus(-y * logits)).sum(dim=1)  # log(1 + e^{-y f}), stable
+    return per_view[views].mean()
+
+
+def distance_loss(pred, target, mask):
+    """pred (N, K) or (N, K, 1, 1) metres, target (N, K), mask (N, K) in {0, 1} -> scalar or None."""
+    pred = pred.reshape(target.shape)                    # (N, K, 1, 1) -> (N, K) for views
+    mask = mask.to(pred.dtype)
+    n = mask.sum()
+    if float(n) == 0:
+        return None
+    return (mask * (pred - target.to(pred.dtype)).abs()).sum() / n
+
+
+def top1_loss(logits, target):
+    """logits (N, K), target (N,) class index or -1 (no definite class) -> scalar or None."""
+    target = target.long()
+    if not bool((target >= 0).any()):
+        return None
+    return F.cross_entropy(logits, target, ignore_index=-1)
+
+
+class LossBalancer:
+    """Weights inversely proportional to each loss's running (EMA) magnitude.
+
+    w_i = mean_j(m_j) / m_i, with m the EMAs of the detached losses: every loss contributes
+    about equally, and the weighted total keeps the magnitude of the plain sum (weights that
+    were simply 1 / m_i would rescale the gradients up as the losses fall).  A loss that is
+    None in a step keeps its EMA and adds nothing.  Before a loss has been seen its weight is 1.
+    """
+
+    def __init__(self, names=("ml", "distance", "top1"), momentum: float = 0.99, eps: float = 1e-8):
+        self.names = tuple(names)
+        self.momentum = momentum
+        self.eps = eps
+        self.ema = {n: None for n in self.names}
+
+    def update(self, losses: dict):
+        for n in self.names:
+            v = losses.get(n)
+            if v is None:
+                continue
+            v = float(v.detach())
+            self.ema[n] = v if self.ema[n] is None else self.momentum * self.ema[n] + (1 - self.momentum) * v
+
+    def weights(self) -> dict:
+        seen = {n: m for n, m in self.ema.items() if m is not None}
+        if not seen:
+            return {n: 1.0 for n in self.names}
+        mean = sum(seen.values()) / len(seen)
+        return {n: (mean / max(seen[n], self.eps) if n in seen else 1.0) for n in self.names}
+
+    def combine(self, losses: dict, update: bool = True):
+        """Weighted sum of the non-None losses -> (total tensor or None, weights used)."""
+        if update:
+            self.update(losses)
+        w = self.weights()
+        terms = [w[n] * losses[n] for n in self.names if losses.get(n) is not None]
+        return (sum(terms) if terms else None), w
+
+    def state_dict(self) -> dict:
+        return {"names": list(self.names), "momentum": self.momentum, "ema": dict(self.ema)}
+
+    def load_state_dict(self, d: dict):
+        self.names, self.momentum = tuple(d["names"]), float(d["momentum"])
+        self.ema = {n: d["ema"].get(n) for n in self.names}
+
+
+class TraceNetLoss:
+    """The multi-task loss of one batch of views: TraceNet outputs + stacked view targets.
+
+    branches: which of "ml", "distance", "top1" train (the paper's ablations T / T+M / T+M+D
+    are ("top1",), ("top1", "ml"), ("top1", "ml", "distance"))."""
+
+    def __init__(self, branches=("ml", "distance", "top1"), momentum: float = 0.99):
+        self.branches = tuple(branches)
+        self.balancer = LossBalancer(self.branches, momentum)
+
+    def __call__(self, outputs: dict, targets: dict):
+        """outputs: TraceNet.forward on views; targets: tensors ml / dist / dist_mask (N, K),
+        top1 (N,).  -> (total or None, {name: float or None} raw parts, weights)."""
+        parts = {}
+        if "ml" in self.branches:
+            parts["ml"] = multilabel_loss(outputs["ml"], targets["ml"])
+        if "distance" in self.branches:
+            parts["distance"] = distance_loss(outputs["distance"], targets["dist"], targets["dist_mask"])
+        if "top1" in self.branches:
+            parts["top1"] = top1_loss(outputs["top1"], targets["top1"])
+        total, w = self.balancer.combine(parts)
+        # Touch every head output with weight 0 so each parameter gets a (zero) gradient in
+        # every step: DistributedDataParallel needs that when a batch lacks a supervision
+        # kind or an ablation leaves a branch out (no find_unused_parameters needed).
+        idle = [outputs[o] for n, o in (("ml", "ml"), ("distance", "distance"), ("top1", "top1"))
+                if parts.get(n) is None and o in outputs]
+        if idle:
+            zero = sum(t.sum() for t in idle) * 0.0
+            total = zero if total is None else total + zero
+        return total, {n: (None if v is None else float(v.detach())) for n, v in parts.items()}, w
+
+
+def targets_to_torch(targets: dict, device=None) -> dict:
+    """views.stack_targets output (numpy) -> tensors."""
+    return {k: torch.as_tensor(v, device=device) for k, v in targets.items()}

@@ -1,0 +1,68 @@
+"""TraceNet's three heads on the stride-16 backbone features (N, C, h, w).
+
+attention  1x1 convs -> (N, K, h, w) logits; global max pooling of each map gives the class
+           logit (Oquab et al. 2015), done by TraceNet.forward / the losses, not here, so the
+           exported graph carries the maps only.  1x1 convs keep the backbone's cell centres.
+distance   1x1 conv C -> R, then ONE valid conv whose kernel is the view in cells (224/16 = 14),
+           then 1x1 -> K and softplus (metres >= 0, gradient never dies at the turning classes'
+           target 0).  On a view it gives (N, K, 1, 1); on a bigger image (N, K, h-13, w-13),
+           where cell (i, j) is the value for the view whose top-left pixel is (16j, 16i).
+           A kernel instead of pooling because distance is read from WHERE in the view the
+           attention centre sits (the paper: the row is a direct measure of the distance).
+top1       global average pool -> Linear -> (N, K) logits; training only (it mixes positions).
+"""
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+
+def _gaussian_init(module: nn.Module, std: float = 0.01):
+    """The paper: multi-task layers randomly initialised with a Gaussian."""
+    for m in module.modules():
+        if isinstance(m, (nn.Conv2d, nn.Linear)):
+            nn.init.normal_(m.weight, 0.0, std)
+            nn.init.zeros_(m.bias)
+
+
+class AttentionHead(nn.Module):
+    def __init__(self, c_in: int, k: int, hidden: int):
+        super().__init__()
+        layers = [nn.Conv2d(c_in, hidden, 1), nn.ReLU(inplace=True), nn.Conv2d(hidden, k, 1)] if hidden \
+            else [nn.Conv2d(c_in, k, 1)]
+        self.net = nn.Sequential(*layers)
+        _gaussian_init(self)
+
+    def forward(self, f):  # (N, C, h, w) -> (N, K, h, w)
+        return self.net(f)
+
+
+class DistanceHead(nn.Module):
+    def __init__(self, c_in: int, k: int, view_cells: int, reduce: int, hidden: int, init_m: float):
+        super().__init__()
+        self.view_cells = view_cells
+        self.net = nn.Sequential(
+            nn.Conv2d(c_in, reduce, 1), nn.ReLU(inplace=True),
+            nn.Conv2d(reduce, hidden, view_cells), nn.ReLU(inplace=True),  # valid: one output per view
+            nn.Conv2d(hidden, k, 1))
+        _gaussian_init(self)
+        # Start near the middle of the range: softplus(b) = init_m.
+        nn.init.constant_(self.net[-1].bias, init_m + math.log(-math.expm1(-init_m)))
+
+    def forward(self, f):  # (N, C, h, w) -> (N, K, h - n + 1, w - n + 1), n = view_cells
+        return F.softplus(self.net(f))
+
+
+class Top1Head(nn.Module):
+    def __init__(self, c_in: int, k: int, hidden: int):
+        super().__init__()
+        layers = [nn.Linear(c_in, hidden), nn.ReLU(inplace=True), nn.Linear(hidden, k)] if hidden \
+            else [nn.Linear(c_in, k)]
+        self.net = nn.Sequential(*layers)
+        _gaussian_init(self)
+
+    def forward(self, f):  # (N, C, h, w) -> mean over cells (N, C) -> (N, K)
+        return self.net(torch.flatten(F.adaptive_avg_pool2d(f, 1), 1))

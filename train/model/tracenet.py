@@ -1,0 +1,107 @@
+"""TraceNet: backbone (stride 16) + attention / distance / top-1 heads, fully convolutional.
+
+Training runs it on 224x224 views; testing on the full image (sliding window for free).
+
+Bottom-anchored grid: the distance head's last row must be exactly the standard view, which
+reaches the image bottom, so an input whose height H has (H - 224) % 16 != 0 is first padded
+at the TOP with pad = (224 - H) % 16 zero rows (zero = the mean colour after normalisation;
+6 rows of sky for H = 314; a static Pad in the exported graph).  Rows then shift by -pad
+pixels, columns do not: layout() reports offset_y = offset - pad.
+
+Shapes for a view (N, 3, 224, 224) and a full frame (1, 3, 314, 628), K = 3:
+
+    padded     (N, 3, 224, 224)      (1, 3, 320, 628)    pad = 0 / 6 rows on top
+    features   (N, C, 14, 14)        (1, C, 20, 40)      C = backbone.out_channels, ceil(./16)
+    attention  (N, K, 14, 14)        (1, K, 20, 40)      logits; cell (i, j) centred on
+                                                         pixel (16j + o, 16i + o - pad)
+    ml         (N, K)                (1, K)              global max of each attention map
+    distance   (N, K, 1, 1)          (1, K, 7, 27)       metres; cell (i, j) = the 224 view whose
+                                                         top-left pixel is (16j, 16i - pad)
+    top1       (N, K)                (1, K)              training only
+"""
+from __future__ import annotations
+
+import torch.nn as nn
+import torch.nn.functional as F
+
+from runtime.layout import AttentionHead as AttentionLayout
+from runtime.layout import DistanceHead as DistanceLayout
+from runtime.layout import InputSpec, ModelLayout
+
+from .backbones import build_backbone
+from .config import TraceNetConfig
+from .heads import AttentionHead, DistanceHead, Top1Head
+
+
+class TraceNet(nn.Module):
+    def __init__(self, cfg: TraceNetConfig, load_pretrained: bool = True):
+        super().__init__()
+        self.cfg = cfg
+        self.backbone = build_backbone(cfg, load_pretrained=load_pretrained)
+        c, k = self.backbone.out_channels, cfg.num_classes
+        self.stride = self.backbone.stride                  # 16
+        self.view_cells = cfg.view_size // self.stride      # 14
+        # 1x1 heads keep the backbone's cell centres, so the attention offset is the backbone's.
+        self.attention_offset = float(self.backbone.offset)
+        # A distance cell stands for a view; its offset is that view's centre pixel.
+        self.distance_offset = (cfg.view_size - 1) / 2.0
+        self.distance_window = (cfg.view_size, cfg.view_size)
+        self.attention = AttentionHead(c, k, cfg.att_hidden)
+        self.distance = DistanceHead(c, k, self.view_cells, cfg.dist_reduce, cfg.dist_hidden,
+                                     cfg.max_distance_m / 2.0)
+        self.top1 = Top1Head(c, k, cfg.top1_hidden)
+
+    def _check_input(self, x):
+        h, w = x.shape[-2:]
+        if x.dim() != 4 or x.shape[1] != 3 or h < self.cfg.view_size or w < self.cfg.view_size:
+            raise ValueError(f"TraceNet needs (N, 3, H, W) with H, W >= {self.cfg.view_size}; "
+                             f"got {tuple(x.shape)}")
+
+    def pad_top(self, height: int) -> int:
+        """Rows of zeros put above an input of this height to anchor the grid at its bottom."""
+        return (self.cfg.view_size - int(height)) % self.stride
+
+    def _prepare(self, x):
+        self._check_input(x)
+        pad = self.pad_top(x.shape[-2])
+        return F.pad(x, (0, 0, pad, 0)) if pad else x  # (N, 3, H + pad, W)
+
+    def forward(self, x) -> dict:
+        """x: (N, 3, H, W) normalised float -> dict(attention, ml, distance, top1)."""
+        f = self.backbone(self._prepare(x))     # (N, C, (H+pad)/16, ceil(W/16))
+        att = self.attention(f)                 # (N, K, h, w)
+        return {"attention": att,
+                "ml": att.amax(dim=(2, 3)),     # (N, K) global max pooling
+                "distance": self.distance(f),   # (N, K, h - 13, w - 13)
+                "top1": self.top1(f)}           # (N, K)
+
+    def infer(self, x):
+        """What is exported: (attention logits (N, K, h, w), distance metres (N, K, hd, wd))."""
+        f = self.backbone(self._prepare(x))
+        return self.attention(f), self.distance(f)
+
+    def output_hw(self, input_hw) -> tuple:
+        """((h, w) of the attention map, (hd, wd) of the distance map) for an input (H, W)."""
+        h = (int(input_hw[0]) + self.pad_top(input_hw[0])) // self.stride
+        w = -(-int(input_hw[1]) // self.stride)  # ceil, see backbones/__init__
+        return (h, w), (h - self.view_cells + 1, w - self.view_cells + 1)
+
+    def layout(self, input_hw, provenance: dict | None = None) -> ModelLayout:
+        """The runtime contract (runtime/layout.py) of this net exported at input (H, W)."""
+        cfg, pad = self.cfg, self.pad_top(input_hw[0])
+        prov = {"backbone": cfg.backbone, "width_mult": cfg.width_mult,
+                "pretrained": self.backbone.pretrained, "view_size": cfg.view_size}
+        prov.update(provenance or {})
+        return ModelLayout(
+            classes=tuple(cfg.classes),
+            input=InputSpec(int(input_hw[0]), int(input_hw[1]), "RGB", "NCHW-float",
+                            tuple(cfg.mean), tuple(cfg.std)),
+            attention=AttentionLayout("attention", self.stride, self.attention_offset,
+                                      self.attention_offset - pad),
+            distance=DistanceLayout("distance", self.stride, self.distance_offset, self.distance_window,
+                                    self.distance_offset - pad),
+            threshold=float(cfg.threshold), max_distance_m=float(cfg.max_distance_m), provenance=prov)
+
+
+def build_model(cfg: TraceNetConfig, load_pretrained: bool = True) -> TraceNet:
+    return TraceNet(cfg, load_pretrained=load_pretrained)

@@ -1,0 +1,257 @@
+"""`tracenet train`: TraceNet from partial labels, on CPU cores or under torchrun.
+
+Recipe (CPU-sized version of the paper's): batches of class-balanced views (S / P / N in equal
+proportions), AdamW with warm-up and cosine decay, loss weights from the running magnitudes.
+An epoch is a fixed number of steps; after every epoch the checkpoint `last.pt` is written
+atomically (weights, optimiser, loss balancer, RNG state), so `--resume` after a kill loses
+at most one epoch, and a resumed run continues the same random stream.
+
+Distributed: under `torchrun --nproc-per-node N`, each process draws its own views (seed +
+rank) and DistributedDataParallel averages the gradients (gloo on CPU, NCCL on GPUs); rank 0
+writes checkpoints and logs.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from runtime.drivelog import atomic_write_text
+from train.checkpoint import read_payload, save_checkpoint, unwrap
+from train.dataset import FrameStore, ViewSampler, examples_from_labels
+from train.losses import TraceNetLoss
+from train.model.config import CLASSES, TraceNetConfig
+from train.model.tracenet import build_model
+from train.views import downsample_straight
+
+
+@dataclass
+class TrainConfig:
+    labels: str = ""                 # labels-index.json from `tracenet label`
+    out: str = "runs/train"
+    epochs: int = 10
+    steps_per_epoch: int = 100
+    batch_size: int = 32
+    lr: float = 1e-3
+    weight_decay: float = 1e-4
+    warmup_steps: int = 50
+    seed: int = 0
+    straight_keep: float = 1 / 6     # the paper kept about one sixth of the straight frames
+    class_balanced: bool = True
+    views: str = "SPN"               # ablation: which view kinds (S / P / N)
+    branches: str = "T+M+D"          # ablation: T / T+M / T+M+D
+    augment: str = "light"           # train.augment preset: none / light / strong
+    val_fraction: float = 0.1        # labelled frames held out (by contiguous blocks) for validation
+    threads: int = 0                 # torch intra-op threads (0: leave torch's default)
+    hold_out: tuple = ()             # drive names whose labels are left out (the familiar test drive)
+    model: dict = field(default_factory=dict)  # TraceNetConfig fields
+    _stop_after_epochs: int = 0      # tests: stop early as if killed (the schedule stays `epochs` long)
+
+    def branch_names(self):
+        names = {"T": "top1", "M": "ml", "D": "distance"}
+        parts = self.branches.split("+")
+        if not parts or any(p not in names for p in parts):
+            raise ValueError(f"branches '{self.branches}': use T, T+M or T+M+D")
+        return tuple(names[p] for p in parts)
+
+
+def _dist_info():
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    rank = int(os.environ.get("RANK", "0"))
+    return world, rank
+
+
+def lr_at(step, total, cfg: TrainConfig):
+    if step < cfg.warmup_steps:
+        return cfg.lr * (step + 1) / cfg.warmup_steps
+    t = (step - cfg.warmup_steps) / max(1, total - cfg.warmup_steps)
+    return cfg.lr * 0.5 * (1 + math.cos(math.pi * min(1.0, t)))
+
+
+def split_examples(examples, val_fraction, seed):
+    """Hold out contiguous blocks of frames (neighbouring frames are near-duplicates)."""
+    if val_fraction <= 0:
+        return examples, []
+    block = 50
+    keys = sorted({(e.drive, e.frame // block) for e in examples})
+    rng = np.random.default_rng(seed + 7)
+    n_val = max(1, int(round(val_fraction * len(keys))))
+    val_keys = {keys[i] for i in rng.choice(len(keys), size=min(n_val, len(keys) - 1), replace=False)}
+    train = [e for e in examples if (e.drive, e.frame // block) not in val_keys]
+    val = [e for e in examples if (e.drive, e.frame // block) in val_keys]
+    return train, val
+
+
+@torch.no_grad()
+def validate(model, store, examples, cfg: TraceNetConfig, max_views=300):
+    """Top-1 and multi-label accuracy on standard views of held-out labelled frames."""
+    from train.dataset import to_tensor
+    from train.views import crop, standard_view
+
+    model.eval()
+    exs = examples[:: max(1, len(examples) // max_views)]
+    right1 = right_ml = 0
+    for i in range(0, len(exs), 32):
+        chunk = exs[i:i + 32]
+        crops = []
+        for e in chunk:
+            img = store.image(e.drive, e.frame)
+            x0, y0 = standard_view(img.shape[:2], e.label, cfg.view_size)
+            crops.append(np.ascontiguousarray(img[y0:y0 + cfg.view_size, x0:x0 + cfg.view_size]))
+        out = model(to_tensor(crops, cfg.mean, cfg.std))
+        cls = torch.tensor([e.label.cls for e in chunk])
+        right1 += int((out["top1"].argmax(1) == cls).sum())
+        p = torch.sigmoid(out["ml"]) >= cfg.threshold
+        right_ml += int(p[torch.arange(len(chunk)), cls].sum())  # the assigned class found
+    model.train()
+    n = max(1, len(exs))
+    return {"val_top1": right1 / n, "val_ml_recall": right_ml / n}
+
+
+def _plot_curves(csv_path, png_path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = list(csv.DictReader(open(csv_path)))
+    if not rows:
+        return
+    ep = [int(r["epoch"]) for r in rows]
+    fig, ax = plt.subplots(1, 2, figsize=(10, 3.5))
+    for k in ("loss_ml", "loss_distance", "loss_top1"):
+        ys = [float(r[k]) if r[k] not in ("", "nan") else np.nan for r in rows]
+        ax[0].plot(ep, ys, label=k[5:])
+    ax[0].set_yscale("log")
+    ax[0].set_xlabel("epoch")
+    ax[0].set_title("training losses")
+    ax[0].legend()
+    for k in ("val_top1", "val_ml_recall"):
+        ax[1].plot(ep, [float(r[k]) for r in rows], label=k)
+    ax[1].set_ylim(0, 1)
+    ax[1].set_xlabel("epoch")
+    ax[1].set_title("validation (standard views)")
+    ax[1].legend()
+    fig.tight_layout()
+    tmp = str(png_path) + ".tmp.png"
+    fig.savefig(tmp, dpi=90)
+    plt.close(fig)
+    os.replace(tmp, png_path)
+
+
+def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path:
+    world, rank = _dist_info()
+    if world > 1 and not torch.distributed.is_initialized():
+        backend = "nccl" if torch.cuda.is_available() else "gloo"
+        torch.distributed.init_process_group(backend)
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    last = out / "last.pt"
+
+    mcfg = TraceNetConfig.from_dict(dict(cfg.model)) if cfg.model else TraceNetConfig()
+    payload = read_payload(last) if resume and last.exists() else None
+    if resume and payload is None and rank == 0:
+        print(f"no checkpoint at {last}: starting fresh")
+    if payload is not None:
+        mcfg = TraceNetConfig.from_dict(dict(payload["model_args"]))
+    torch.manual_seed(cfg.seed)
+    model = build_model(mcfg, load_pretrained=payload is None)
+    if payload is not None:
+        model.load_state_dict(payload["model"])
+
+    drive_paths, examples = examples_from_labels(cfg.labels)
+    held = {i for i, p in enumerate(drive_paths) if p.name in set(cfg.hold_out)}
+    if len(held) != len(set(cfg.hold_out)):
+        found = {drive_paths[i].name for i in held}
+        raise ValueError(f"--hold-out {', '.join(sorted(set(cfg.hold_out) - found))}: no such drive in {cfg.labels}")
+    examples = [e for e in examples if e.drive not in held]
+    keep = downsample_straight([e.label.cls for e in examples], cfg.straight_keep, cfg.seed)
+    examples = [examples[i] for i in keep]
+    train_ex, val_ex = split_examples(examples, cfg.val_fraction, cfg.seed)
+    store = FrameStore(drive_paths)
+    augmenter = None
+    if cfg.augment != "none":
+        from train.augment import Augmenter
+
+        augmenter = Augmenter(cfg.augment)
+    sampler = ViewSampler(store, train_ex, mcfg.view_size, tuple(cfg.views), True, cfg.class_balanced,
+                          augmenter, mcfg.mean, mcfg.std)
+    loss_fn = TraceNetLoss(cfg.branch_names())
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    start_epoch = 0
+    if payload is not None:
+        opt.load_state_dict(payload["optimizer"])
+        ex = payload["extra"]
+        loss_fn.balancer.load_state_dict(ex["balancer"])
+        start_epoch = int(payload["epoch"]) + 1
+    ddp = model
+    if world > 1:
+        ddp = torch.nn.parallel.DistributedDataParallel(model)
+
+    if rank == 0:
+        print(f"training {mcfg.backbone} (x{mcfg.width_mult}, pretrained={unwrap(model).backbone.pretrained}) on "
+              f"{len(train_ex)} labelled frames {sampler.class_counts()}, {len(val_ex)} held out; "
+              f"{cfg.epochs} epochs x {cfg.steps_per_epoch} steps x {cfg.batch_size} views x {world} process(es)")
+        atomic_write_text(out / "train-config.json", json.dumps(asdict(cfg), indent=2))
+    csv_path = out / "metrics.csv"
+    fields = ["epoch", "step", "seconds", "lr", "loss_ml", "loss_distance", "loss_top1", "val_top1", "val_ml_recall"]
+    if rank == 0 and (start_epoch == 0 or not csv_path.exists()):
+        atomic_write_text(csv_path, ",".join(fields) + "\n")
+    total_steps = cfg.epochs * cfg.steps_per_epoch
+    model.train()
+    for epoch in range(start_epoch, cfg.epochs):
+        t0 = time.time()
+        # One generator per (seed, rank, epoch): a resumed run draws exactly the views the
+        # uninterrupted run would have drawn, with no RNG state to save.
+        rng = np.random.default_rng([cfg.seed, rank, epoch])
+        sums, counts = {}, {}
+        steps = range(cfg.steps_per_epoch)
+        if progress and rank == 0:
+            from tqdm import tqdm
+
+            steps = tqdm(steps, desc=f"epoch {epoch + 1}/{cfg.epochs}", leave=False, ncols=90)
+        for s in steps:
+            step = epoch * cfg.steps_per_epoch + s
+            for g in opt.param_groups:
+                g["lr"] = lr_at(step, total_steps, cfg)
+            x, targets, _ = sampler.batch(rng, cfg.batch_size)
+            total, parts, _ = loss_fn(ddp(x), targets)
+            opt.zero_grad(set_to_none=True)
+            total.backward()
+            opt.step()
+            for k, v in parts.items():
+                if v is not None:
+                    sums[k] = sums.get(k, 0.0) + v
+                    counts[k] = counts.get(k, 0) + 1
+        mean = {k: sums[k] / counts[k] for k in sums}
+        if rank == 0:
+            val = validate(unwrap(model), store, val_ex, mcfg) if val_ex else {"val_top1": float("nan"),
+                                                                              "val_ml_recall": float("nan")}
+            row = {"epoch": epoch + 1, "step": (epoch + 1) * cfg.steps_per_epoch, "seconds": round(time.time() - t0, 1),
+                   "lr": f"{opt.param_groups[0]['lr']:.2e}", "loss_ml": mean.get("ml", ""),
+                   "loss_distance": mean.get("distance", ""), "loss_top1": mean.get("top1", ""), **val}
+            with open(csv_path, "a") as f:
+                f.write(",".join(str(row[k]) for k in fields) + "\n")
+            print(f"epoch {epoch + 1}/{cfg.epochs}  " + "  ".join(
+                f"{k} {v:.3f}" for k, v in mean.items()) + f"  val top-1 {val['val_top1']:.3f}"
+                  f"  val ml-recall {val['val_ml_recall']:.3f}  ({row['seconds']} s)", flush=True)
+            extra = {"balancer": loss_fn.balancer.state_dict(), "train_config": asdict(cfg),
+                     "classes": list(CLASSES), "val": val}
+            save_checkpoint(last, model, mcfg, opt, epoch=epoch, extra=extra)
+            _plot_curves(csv_path, out / "learning-curves.png")
+        if world > 1:
+            torch.distributed.barrier()
+        if cfg._stop_after_epochs and epoch + 1 - start_epoch >= cfg._stop_after_epochs:
+            break
+    if world > 1:
+        torch.distributed.destroy_process_group()
+    return last

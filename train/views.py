@@ -1,0 +1,183 @@
+"""The Path Sampler: informative local views of a partially labelled frame (paper 3.2.2).
+
+A frame's weak label is one assigned class c (the demonstrated action), its attention centre
+(u, v) in pixels and its distance.  Around (u, v) sits the safe zone (90 x 160, h x w; clamped
+into the image when it would leave it).  Views are square crops of `size` pixels (224):
+
+    S  standard  horizontally centred on u (clamped into the image), bottom = image bottom
+    P  positive  random, contains the safe zone
+    N  negative  random, avoids the safe zone (None when no such crop fits in the image)
+
+and carry exactly the supervision the paper gives each kind (absent classes: unknown, 0):
+
+            ml[c]   ml[other]   dist[c]        top1
+    S        +1        0        supervised      c
+    P        +1        0        -               c
+    N        -1        0        -               -1 (none)
+
+Everything here is numpy on pixel coordinates (x right, y down, (0, 0) the top-left pixel);
+the training loop crops / resizes with `crop`.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from train.model.config import CLASSES
+
+MIRROR = tuple(CLASSES.index({"left": "right", "right": "left"}.get(c, c)) for c in CLASSES)  # (0, 2, 1)
+KINDS = ("S", "P", "N")
+
+
+@dataclass(frozen=True)
+class PartialLabel:
+    cls: int            # index into CLASSES of the assigned (demonstrated) class
+    u: float            # attention centre, pixels
+    v: float
+    distance_m: float   # distance target for the assigned class (turning classes: 0 in the paper)
+
+    @classmethod
+    def from_direction(cls, direction: str, u: float, v: float, distance_m: float) -> "PartialLabel":
+        try:
+            return cls(CLASSES.index(direction), float(u), float(v), float(distance_m))
+        except ValueError:
+            raise ValueError(f"unknown direction {direction!r}; expected one of {', '.join(CLASSES)}") from None
+
+
+@dataclass(frozen=True)
+class View:
+    kind: str           # "S" | "P" | "N"
+    x0: int             # top-left pixel of the crop
+    y0: int
+    size: int
+    targets: dict = field(default_factory=dict, compare=False)
+
+    @property
+    def box(self) -> tuple:
+        """(x0, y0, x1, y1), x1 / y1 exclusive."""
+        return (self.x0, self.y0, self.x0 + self.size, self.y0 + self.size)
+
+
+def safe_zone(image_hw, label: PartialLabel, zone_hw=(90, 160)) -> tuple:
+    """(x0, y0, x1, y1) of the zone centred on (u, v), shifted to lie inside the image."""
+    h, w = image_hw
+    zh, zw = zone_hw
+    zx0 = int(np.clip(round(label.u - zw / 2), 0, w - zw))
+    zy0 = int(np.clip(round(label.v - zh / 2), 0, h - zh))
+    return (zx0, zy0, zx0 + zw, zy0 + zh)
+
+
+def targets_for(kind: str, label: PartialLabel, k: int = len(CLASSES)) -> dict:
+    """The supervision a view of this kind carries (see the table in the module docstring)."""
+    ml = np.zeros(k, np.float32)
+    dist = np.zeros(k, np.float32)
+    dist_mask = np.zeros(k, np.float32)
+    top1 = -1
+    if kind in ("S", "P"):
+        ml[label.cls] = 1.0
+        top1 = label.cls
+    elif kind == "N":
+        ml[label.cls] = -1.0  # partial negative: only the assigned class is known to be absent here
+    else:
+        raise ValueError(f"unknown view kind {kind!r}; expected one of {KINDS}")
+    if kind == "S":  # the only view with a fixed reference to the ground: distance
+        dist[label.cls] = label.distance_m
+        dist_mask[label.cls] = 1.0
+    return {"ml": ml, "dist": dist, "dist_mask": dist_mask, "top1": top1}
+
+
+def standard_view(image_hw, label: PartialLabel, size: int = 224) -> tuple:
+    h, w = image_hw
+    return int(np.clip(round(label.u - size / 2), 0, w - size)), h - size
+
+
+def positive_view(image_hw, label: PartialLabel, rng, size=224, zone_hw=(90, 160)) -> tuple:
+    h, w = image_hw
+    zx0, zy0, zx1, zy1 = safe_zone(image_hw, label, zone_hw)
+    # x0 <= zx0 and x0 + size >= zx1, inside the image (non-empty: size > zone, zone inside image)
+    x0 = rng.integers(max(0, zx1 - size), min(zx0, w - size) + 1)
+    y0 = rng.integers(max(0, zy1 - size), min(zy0, h - size) + 1)
+    return int(x0), int(y0)
+
+
+def negative_view(image_hw, label: PartialLabel, rng, size=224, zone_hw=(90, 160)):
+    """A crop disjoint from the safe zone, or None if none fits.
+
+    The crops that avoid the zone are the union of four rectangles of top-left corners (left
+    of, right of, above, below the zone); one is drawn with probability proportional to its
+    number of corners, then a corner uniformly inside it."""
+    h, w = image_hw
+    zx0, zy0, zx1, zy1 = safe_zone(image_hw, label, zone_hw)
+    ax, ay = (0, w - size), (0, h - size)  # all corners inside the image, inclusive
+    regions = [((ax[0], min(ax[1], zx0 - size)), ay),   # left: x0 + size <= zx0
+               ((max(ax[0], zx1), ax[1]), ay),          # right: x0 >= zx1
+               (ax, (ay[0], min(ay[1], zy0 - size))),   # above: y0 + size <= zy0
+               (ax, (max(ay[0], zy1), ay[1]))]          # below: y0 >= zy1
+    counts = np.array([max(0, x[1] - x[0] + 1) * max(0, y[1] - y[0] + 1) for x, y in regions], float)
+    if counts.sum() == 0:
+        return None
+    (x_lo, x_hi), (y_lo, y_hi) = regions[rng.choice(4, p=counts / counts.sum())]
+    return int(rng.integers(x_lo, x_hi + 1)), int(rng.integers(y_lo, y_hi + 1))
+
+
+def sample_views(image_hw, label: PartialLabel, rng, kinds=KINDS, size: int = 224,
+                 zone_hw=(90, 160), k: int = len(CLASSES)) -> list:
+    """One view per entry of `kinds` (so equal proportions by default); impossible negatives
+    are left out.  rng: a numpy Generator."""
+    h, w = image_hw
+    if h < size or w < size:
+        raise ValueError(f"image {w}x{h} is smaller than the {size}-pixel view")
+    views = []
+    for kind in kinds:
+        if kind == "S":
+            xy = standard_view(image_hw, label, size)
+        elif kind == "P":
+            xy = positive_view(image_hw, label, rng, size, zone_hw)
+        elif kind == "N":
+            xy = negative_view(image_hw, label, rng, size, zone_hw)
+        else:
+            raise ValueError(f"unknown view kind {kind!r}; expected one of {KINDS}")
+        if xy is not None:
+            views.append(View(kind, xy[0], xy[1], size, targets_for(kind, label, k)))
+    return views
+
+
+def crop(image: np.ndarray, view: View) -> np.ndarray:
+    """The view's pixels of an (H, W, ...) image (a view, not a copy)."""
+    x0, y0, x1, y1 = view.box
+    return image[y0:y1, x0:x1]
+
+
+def stack_targets(views) -> dict:
+    """Batch the targets of views: ml / dist / dist_mask (N, K) float32, top1 (N,) int64."""
+    return {"ml": np.stack([v.targets["ml"] for v in views]),
+            "dist": np.stack([v.targets["dist"] for v in views]),
+            "dist_mask": np.stack([v.targets["dist_mask"] for v in views]),
+            "top1": np.array([v.targets["top1"] for v in views], np.int64)}
+
+
+# --- augmentation and imbalance ---------------------------------------------------------
+
+def mirror_class(c: int) -> int:
+    return MIRROR[c]
+
+
+def mirror_label(label: PartialLabel, width: int) -> PartialLabel:
+    """The label of the horizontally mirrored frame: left <-> right, u -> W - 1 - u."""
+    return PartialLabel(mirror_class(label.cls), width - 1 - label.u, label.v, label.distance_m)
+
+
+def mirror_image(image: np.ndarray) -> np.ndarray:
+    """(H, W, ...) -> the frame seen in a mirror (contiguous copy)."""
+    return np.ascontiguousarray(image[:, ::-1])
+
+
+def downsample_straight(classes, keep: float = 1 / 6, seed: int = 0) -> np.ndarray:
+    """Indices of the frames to train on: every turning frame and round(keep * n) of the n
+    straight frames, drawn without replacement with a seeded generator; sorted."""
+    classes = np.asarray(classes)
+    straight = np.flatnonzero(classes == CLASSES.index("straight"))
+    n_keep = int(round(keep * len(straight)))
+    kept = np.random.default_rng(seed).choice(straight, size=n_keep, replace=False)
+    return np.sort(np.concatenate([np.flatnonzero(classes != CLASSES.index("straight")), kept]))
