@@ -49,7 +49,8 @@ def count_macs(module: torch.nn.Module, x: torch.Tensor) -> int:
     return total
 
 
-def latency_ms(fn, x, repeats: int) -> float:
+def latency_ms(fn, x, repeats: int) -> tuple:
+    """(median, min) milliseconds per call."""
     with torch.no_grad():
         for _ in range(3):
             fn(x)
@@ -58,7 +59,7 @@ def latency_ms(fn, x, repeats: int) -> float:
             t0 = time.perf_counter()
             fn(x)
             times.append((time.perf_counter() - t0) * 1e3)
-    return statistics.median(times)
+    return statistics.median(times), min(times)
 
 
 def cpu_name() -> str:
@@ -89,8 +90,9 @@ def measure(repeats: int):
                    params_model=sum(p.numel() for p in net.parameters()),
                    gmac_backbone=count_macs(net.backbone, pad) / 1e9,
                    gmac_infer=count_macs(_Infer(net), x) / 1e9,
-                   ms_backbone=latency_ms(net.backbone, pad, reps),
-                   ms_infer=latency_ms(net.infer, x, reps), repeats=reps)
+                   repeats=reps)
+        row["ms_backbone"], row["min_backbone"] = latency_ms(net.backbone, pad, reps)
+        row["ms_infer"], row["min_infer"] = latency_ms(net.infer, x, reps)
         rows.append(row)
         print(f"{name} x{width}: {row['gmac_infer']:.2f} GMAC, {row['ms_infer']:.1f} ms", file=sys.stderr)
     return rows
@@ -107,13 +109,14 @@ class _Infer(torch.nn.Module):
 
 def table(rows) -> str:
     lines = ["| backbone | width | C | params backbone / TraceNet | GMAC backbone / TraceNet.infer | "
-             "ms backbone / TraceNet.infer (1 thread, median) | fps (infer) |",
-             "|---|---|---|---|---|---|---|"]
+             "ms backbone / TraceNet.infer (1 thread, median) | min ms infer | fps (median infer) |",
+             "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['name']} | {r['width']:g} | {r['out_channels']} | "
                      f"{r['params_backbone'] / 1e6:.2f} M / {r['params_model'] / 1e6:.2f} M | "
                      f"{r['gmac_backbone']:.2f} / {r['gmac_infer']:.2f} | "
-                     f"{r['ms_backbone']:.1f} / {r['ms_infer']:.1f} | {1e3 / r['ms_infer']:.1f} |")
+                     f"{r['ms_backbone']:.1f} / {r['ms_infer']:.1f} | {r['min_infer']:.1f} | "
+                     f"{1e3 / r['ms_infer']:.1f} |")
     return "\n".join(lines)
 
 

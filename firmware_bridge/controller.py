@@ -27,7 +27,7 @@ from .transmitter import Transmitter
 
 class DriveController:
     def __init__(self, bus: can.BusABC, intent: str = "straight", clock=time.monotonic, log=None, echo=None,
-                 intent_period_s: float | None = None):
+                 intent_period_s: float | None = None, recorder: can.Listener | None = None):
         if intent not in DIRECTIONS:
             raise ValueError(f"intent must be one of {', '.join(DIRECTIONS)}, got {intent!r}")
         self.bus = bus
@@ -37,7 +37,8 @@ class DriveController:
         self.intent = intent
         self.intent_period_s = spec("NavigatorIntent").cycle_ms / 1000.0 if intent_period_s is None else intent_period_s
         self.receiver = Receiver(RUNTIME_TX, clock=clock)
-        self.tx = Transmitter(bus)
+        self.recorder = recorder  # a can.Listener (can.Logger("x.log") writes candump): every frame, both ways
+        self.tx = Transmitter(bus, listener=recorder)
         self.failsafe = FailSafe()
         self.decision = Decision("stop", "no_command")
         self._logged_decision = None  # the first tick always reports its decision
@@ -56,6 +57,8 @@ class DriveController:
 
     def handle(self, msg: can.Message, now: float | None = None) -> RxResult:
         now = self.clock() if now is None else now
+        if self.recorder is not None:
+            self.recorder.on_message_received(msg)
         result = self.receiver.feed(msg, now)
         if result.ok:
             if isinstance(result.value, TurnCommand):
@@ -96,7 +99,7 @@ class DriveController:
         """Receive at most one frame (waiting up to ``timeout``), handle it, tick."""
         try:
             msg = self.bus.recv(timeout)
-        except (can.CanError, OSError) as e:
+        except Exception as e:  # noqa: BLE001 - any driver failure: count it, keep the fail-safe running
             self.bus_errors += 1
             self._event(self.clock(), "bus_error", error=f"{type(e).__name__}: {e}")
             msg = None

@@ -3,7 +3,7 @@
     tx = Transmitter(bus)
     ok = tx.send_turn_command("left", 3.2, 0.91, drivable=("straight", "left"), valid=True)
 
-A send that fails with can.CanError (or OSError from a network bus) is counted in
+A send that fails (can.CanError, OSError, or whatever else a driver's send raises) is counted in
 ``tx.errors`` / ``tx.counts`` and returns False, so the runtime degrades (its heartbeat can
 report can_error) instead of crashing. The counter still advances: the receiver sees a
 skipped counter (accepted) rather than a repeated one (rejected) if a failed frame did reach
@@ -12,6 +12,7 @@ the bus after all.
 from __future__ import annotations
 
 import threading
+import time
 from collections import Counter
 
 import can
@@ -33,8 +34,9 @@ class RollingCounter:
 
 
 class Transmitter:
-    def __init__(self, bus: can.BusABC, send_timeout_s: float = 0.005):
+    def __init__(self, bus: can.BusABC, send_timeout_s: float = 0.005, listener: can.Listener | None = None):
         self.bus = bus
+        self.listener = listener  # e.g. can.Logger("run.log"): sees every frame that went out
         # Short send timeout: a full TX queue (bus off, unplugged cable) must not stall the frame loop.
         self.send_timeout_s = send_timeout_s
         self.counters = RollingCounter()
@@ -54,13 +56,18 @@ class Transmitter:
         """Send an already built frame; False (and counted) on a bus error."""
         try:
             self.bus.send(msg, timeout=self.send_timeout_s)
-        except (can.CanError, OSError) as e:
+        except Exception as e:  # noqa: BLE001 - drivers raise more than CanError (python-can-remote:
+            # WebsocketClosed, a plain Exception); any failure of bus.send is a bus error here
             self.counts["errors"] += 1
             self.counts[f"{name}.errors"] += 1
             self.last_error = f"{name}: {type(e).__name__}: {e}"
             return False
         self.counts["sent"] += 1
         self.counts[f"{name}.sent"] += 1
+        if self.listener is not None:
+            msg.is_rx = False
+            msg.timestamp = msg.timestamp or time.time()
+            self.listener.on_message_received(msg)
         return True
 
     def send_turn_command(self, direction: str, distance_m: float, confidence: float, drivable,

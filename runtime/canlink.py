@@ -59,6 +59,7 @@ class CanLink:
         self._next_open = 0.0
         self._backoff = 0.1
         self._intent = None  # (direction, monotonic time accepted)
+        self.last_turn_counter = None
         self._dump = None
         self._dump_lock = threading.Lock()
         if candump_path:
@@ -150,10 +151,11 @@ class CanLink:
         return self.tx.counters.next(name) if self.tx is not None else 0
 
     def send_command(self, cmd) -> bool:
-        """A runtime.command.Command as the turn command."""
+        """A runtime.command.Command as the turn command (its E2E counter: .last_turn_counter)."""
         with self._lock:
+            self.last_turn_counter = self._next("TurnCommand")
             msg = self._frames.turn_command(cmd.direction, cmd.distance_m, cmd.confidence, cmd.drivable, cmd.valid,
-                                            self._next("TurnCommand"))
+                                            self.last_turn_counter)
             return self._send("TurnCommand", msg)
 
     def send_affordances(self, branches: dict) -> bool:

@@ -174,7 +174,8 @@ class Daemon:
         if self._frame_log is not None:
             self._frame_log.write(json.dumps({
                 "seq": frame.seq, "index": frame.index, "capture": round(frame.capture_time, 6),
-                "sent": round(sent, 6), "wanted": wanted, "command": cmd.direction,
+                "sent": round(sent, 6), "counter": self.link.last_turn_counter, "wanted": wanted,
+                "command": cmd.direction,
                 "drivable": list(cmd.drivable)}) + "\n")
         if self._snapshots is not None:
             self._snapshots.offer(done, image, affs, cmd)

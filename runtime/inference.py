@@ -51,6 +51,7 @@ class ModelSession:
         opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
         # one thread that sleeps between frames: spinning would steal the other core from capture
         opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
+        opts.log_severity_level = 4  # a failing run raises; the daemon logs it once, ORT need not per frame
         available = set(ort.get_available_providers())
         missing = [p for p in providers if p not in available]
         if missing:

@@ -44,9 +44,10 @@ def _const(name, array):
 
 
 def build_model(height=314, width=628, layout="NCHW-float", color="RGB", gain=4.0, bias=0.0,
-                distances=(12.0, 6.0, 8.0), heavy=False, metadata=None) -> onnx.ModelProto:
+                distances=(12.0, 6.0, 8.0), heavy=False, fail_on_white=False, metadata=None) -> onnx.ModelProto:
     """A TraceNet-shaped ONNX model.  metadata overrides/extends the layout's metadata_props
-    (pass a key with value None to delete it)."""
+    (pass a key with value None to delete it).  fail_on_white: ONNX Runtime raises on any frame
+    with a white pixel (a Reshape whose shape depends on the image), for inference-fault tests."""
     lay = tiny_layout(height, width, layout, color)
     nodes, inits = [], []
     if layout == "NHWC-uint8":
@@ -80,7 +81,11 @@ def build_model(height=314, width=628, layout="NCHW-float", color="RGB", gain=4.
     if heavy:  # ~0.5 GMAC at 628x314: a full-resolution stem and a few stride-2 blocks
         src = _heavy_branch(nodes, inits, "normalised", "pooled")
     inits += [_const("att_w", np.eye(3).reshape(3, 3, 1, 1) * gain), _const("att_b", np.full(3, bias))]
-    nodes.append(helper.make_node("Conv", [src, "att_w", "att_b"], ["attention"]))
+    if fail_on_white:
+        nodes.append(helper.make_node("Conv", [src, "att_w", "att_b"], ["attention_raw"]))
+        _add_white_trap(nodes, inits, "normalised", "attention_raw", "attention")
+    else:
+        nodes.append(helper.make_node("Conv", [src, "att_w", "att_b"], ["attention"]))
     # the mean over each 224-px window on the 16-px grid = the mean of 14x14 pooled cells (cheap)
     nodes.append(helper.make_node("AveragePool", ["pooled"], ["wide"],
                                   kernel_shape=[WINDOW[0] // STRIDE, WINDOW[1] // STRIDE], strides=[1, 1]))
@@ -134,6 +139,30 @@ def _heavy_branch(nodes, inits, image, pooled) -> str:
     nodes.append(helper.make_node("Slice", ["h_out", "zeros2", "hw", "axes23"], ["h_crop"]))
     nodes.append(helper.make_node("Add", [pooled, "h_crop"], ["pooled_heavy"]))
     return "pooled_heavy"
+
+
+def _add_white_trap(nodes, inits, image, x, out):
+    """out = x + 0 * sum(reshape([1, 2, 3], [-1, k])), k = 2 when some pixel is white in every channel:
+    3 elements do not reshape to (-1, 2), so the run fails there (and only there)."""
+    inits += [_const("trap_three", [1.0, 2.0, 3.0]), _const("trap_level", 1.5), _const("trap_zero", 0.0),
+              numpy_helper.from_array(np.array([-1], np.int64), "trap_minus1"),
+              numpy_helper.from_array(np.array([1], np.int64), "trap_one"),
+              numpy_helper.from_array(np.array([0], np.int64), "trap_axis0")]
+    nodes += [helper.make_node("ReduceMin", [image], ["trap_min"], axes=[1], keepdims=0),
+              helper.make_node("ReduceMax", ["trap_min"], ["trap_max"], keepdims=0),
+              helper.make_node("Greater", ["trap_max", "trap_level"], ["trap_white"]),
+              helper.make_node("Cast", ["trap_white"], ["trap_white_i"], to=TensorProto.INT64),
+              helper.make_node("Unsqueeze", ["trap_white_i", "trap_axis0"], ["trap_white_1"]),
+              helper.make_node("Add", ["trap_white_1", "trap_one"], ["trap_k"]),
+              helper.make_node("Concat", ["trap_minus1", "trap_k"], ["trap_shape"], axis=0),
+              helper.make_node("Reshape", ["trap_three", "trap_shape"], ["trap_reshaped"]),
+              helper.make_node("ReduceSum", ["trap_reshaped"], ["trap_sum"], keepdims=0),
+              helper.make_node("Mul", ["trap_sum", "trap_zero"], ["trap_nothing"]),
+              helper.make_node("Add", [x, "trap_nothing"], [out])]
+
+
+def white_frame(height, width):
+    return np.full((height, width, 3), 255, np.uint8)
 
 
 def save_model(path, **kwargs) -> Path:

@@ -173,18 +173,19 @@ def test_presets(scene):
 
 
 def test_strong_covers_the_measured_dusk_frames(scene):
-    """Dusk drives: 0.35-0.45x as bright, warm cast. Measured on rendered frames, not on the parameters."""
+    """Dusk drives: 0.35-0.45x as bright, with a warm cast (issue 10) or neutral (the campus sim).
+    Measured on rendered frames, not on the parameters."""
     aug, rng = A.Augmenter("strong"), np.random.default_rng(2)
     small = cv2.resize(scene, (160, 80), interpolation=cv2.INTER_AREA)
     base_l, base = luma(small).mean(), means(small)
-    dusk = 0
+    dim = warm = 0
     for _ in range(200):
         out, _ = aug(small, rng)
         m = means(out)
-        dim = luma(out).mean() / base_l
-        warm = (m[2] / m[0]) / (base[2] / base[0])
-        dusk += 0.35 <= dim <= 0.45 and warm >= 1.25
-    assert dusk >= 20, dusk  # >= 10 % of training draws look like the dusk drive
+        is_dim = 0.35 <= luma(out).mean() / base_l <= 0.45
+        dim += is_dim
+        warm += is_dim and (m[2] / m[0]) / (base[2] / base[0]) >= 1.25
+    assert dim >= 30 and warm >= 12, (dim, warm)  # measured 20 % and 10 % of draws
 
 
 def test_render_grid_writes_a_png(scene, tmp_path):
@@ -217,6 +218,7 @@ def test_photometric_norm_floors_flat_frames_and_rejects_bad_modes():
         A.PhotometricNorm("histogram")
 
 
+@pytest.mark.filterwarnings("ignore::DeprecationWarning")  # the TorchScript exporter (no onnxscript here)
 @pytest.mark.parametrize("mode", ["standardise", "grey_world"])
 def test_photometric_norm_exports_to_onnx(scene, tmp_path, mode):
     import onnx

@@ -163,6 +163,7 @@ def test_registry_builder_records_the_weights(source):
 
 
 # ------------------------------------------------------------------------ ONNX
+@pytest.mark.filterwarnings("ignore::DeprecationWarning")  # the TorchScript exporter (no onnxscript here)
 def test_static_padding_exports_without_dynamic_pads(backbone, tmp_path):
     import onnx
     import onnxruntime as ort

@@ -14,12 +14,11 @@ import cv2
 import numpy as np
 import pytest
 
-from runtime.camera import quat_to_yaw
+from runtime.camera import quat_to_matrix, quat_to_yaw, rpy_to_matrix
 from runtime.drivelog import read_drive
 from tracenet.cli import main
 from train.importers.common import ImporterError, matrix_to_quat, matrix_to_rpy
 from train.importers.kitti import KITTI_IMU_HEIGHT_M, import_kitti
-from runtime.camera import quat_to_matrix, rpy_to_matrix
 
 CAM_TO_CAM = """calib_time: 09-Jan-2012 13:57:47
 corner_dist: 9.950000e-02

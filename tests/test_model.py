@@ -24,29 +24,36 @@ LIGHT = ["mobilenetv2"] + (["efficientnet_lite0"] if importlib.util.find_spec(
 ALL = ["vgg16"] + LIGHT
 
 
-def randomise_bn(net, seed=0):
-    """Give BatchNorm layers non-trivial running statistics so eval mode is a real affine map."""
+def calibrate_bn(net, seed=0):
+    """Real BatchNorm statistics (a train-mode pass over random views), so that eval mode has
+    unit-scale activations; with torchvision's init and default statistics they vanish."""
     g = torch.Generator().manual_seed(seed)
-    for m in net.modules():
-        if isinstance(m, torch.nn.BatchNorm2d):
-            m.running_mean.copy_(torch.randn(m.num_features, generator=g) * 0.1)
-            m.running_var.copy_(torch.rand(m.num_features, generator=g) + 0.5)
-            m.weight.data.copy_(torch.rand(m.num_features, generator=g) + 0.5)
-            m.bias.data.copy_(torch.randn(m.num_features, generator=g) * 0.1)
-    return net
+    bns = [m for m in net.modules() if isinstance(m, torch.nn.BatchNorm2d)]
+    if not bns:  # vgg16
+        return net.eval()
+    for m in bns:
+        m.reset_running_stats()
+        m.momentum = None  # cumulative average
+    net.train()
+    with torch.no_grad():
+        for _ in range(2):
+            net(torch.randn(4, 3, 224, 224, generator=g))
+    return net.eval()
 
 
 def model(backbone, **kw):
     torch.manual_seed(0)
-    return randomise_bn(build_model(TraceNetConfig(backbone=backbone, **kw))).eval()
+    return calibrate_bn(build_model(TraceNetConfig(backbone=backbone, **kw)))
 
 
 @pytest.mark.parametrize("backbone", ALL)
 def test_shapes_on_a_view_and_on_the_full_frame(backbone):
     net = model(backbone)
+    x = torch.randn(1, 3, 314, 628)
     with torch.no_grad():
         view = net(torch.randn(2, 3, 224, 224))
-        full = net(torch.randn(1, 3, 314, 628))
+        full = net(x)
+        att, dist = net.infer(x)
     assert view["attention"].shape == (2, 3, 14, 14)
     assert view["distance"].shape == (2, 3, 1, 1)
     assert view["top1"].shape == (2, 3) and view["ml"].shape == (2, 3)
@@ -56,8 +63,7 @@ def test_shapes_on_a_view_and_on_the_full_frame(backbone):
     assert net.output_hw((314, 628)) == ((20, 40), (7, 27))
     assert torch.equal(view["ml"], view["attention"].amax(dim=(2, 3)))
     assert (full["distance"] >= 0).all()
-    att, dist = net.infer(torch.randn(1, 3, 314, 628))
-    assert att.shape == (1, 3, 20, 40) and dist.shape == (1, 3, 7, 27)
+    assert torch.equal(att, full["attention"]) and torch.equal(dist, full["distance"])
 
 
 @pytest.mark.parametrize("backbone", ALL)
@@ -70,7 +76,7 @@ def test_backbone_returns_ceil_of_h_over_16(backbone):
             assert f.shape == (1, bb.out_channels, -(-h // 16), -(-w // 16)), (h, w)
 
 
-def rf_support(fn, x, i, j, reps=3):
+def rf_support(fn, x, i, j, reps=2):
     """Bounding box (y0, y1, x0, x1) of the pixels whose gradient reaches output cell (i, j)."""
     total = torch.zeros(x.shape[-2:])
     g = torch.Generator().manual_seed(1)
@@ -88,25 +94,26 @@ _RF = {}
 
 
 def receptive_field(backbone):
-    """(net, bbox of the support of cell (i, j) on a 576 x 576 input, (i, j)), cached."""
+    """(net, bbox of the support of the centre cell (i, j) on an n x n input, (i, j)), cached."""
     if backbone not in _RF:
         net = model(backbone)
-        i = j = 18  # the centre cell: its receptive field is inside the image for every backbone
-        _RF[backbone] = net, rf_support(lambda x: net.infer(x)[0], torch.zeros(1, 3, 576, 576), i, j), (i, j)
+        n = 256 if backbone == "vgg16" else 576  # receptive field 100 px / up to ~340 px
+        i = j = n // 32
+        _RF[backbone] = net, rf_support(lambda x: net.infer(x)[0], torch.zeros(1, 3, n, n), i, j), (i, j), n
     return _RF[backbone]
 
 
 def margin_cells(backbone):
     """Cells from a crop's border whose receptive field lies inside the crop."""
-    _, (y0, y1, _, _), _ = receptive_field(backbone)
+    _, (y0, y1, _, _), _, _ = receptive_field(backbone)
     return -(-(y1 - y0 + 1) // 32) + 1
 
 
 @pytest.mark.parametrize("backbone", ALL)
 def test_offset_is_the_centre_of_the_receptive_field(backbone):
     """Cell (i, j) of the attention map is centred on pixel (16 j + offset, 16 i + offset)."""
-    net, (y0, y1, x0, x1), (i, j) = receptive_field(backbone)
-    assert y0 > 0 and x0 > 0 and y1 < 575 and x1 < 575, "receptive field touches the border"
+    net, (y0, y1, x0, x1), (i, j), n = receptive_field(backbone)
+    assert y0 > 0 and x0 > 0 and y1 < n - 1 and x1 < n - 1, "receptive field touches the border"
     assert (x0 + x1) / 2 == pytest.approx(16 * j + net.attention_offset)
     assert (y0 + y1) / 2 == pytest.approx(16 * i + net.attention_offset)
     assert net.attention_offset == net.backbone.offset
@@ -126,13 +133,23 @@ def test_row_offset_follows_the_top_padding():
     assert (y0 + y1) / 2 == 16 * 10 + lay.attention.row_offset
 
 
-def interior_equal(full, crop, dy, dx, margin, atol=1e-4):
-    """crop cells (a, b) == full cells (a + dy, b + dx) for cells >= margin from the crop border."""
+def interior_equal(full, crop, dy, dx, margin, rel=1e-4):
+    """crop cells (a, b) == full cells (a + dy, b + dx) for cells >= margin from the crop border,
+    to rel x the output's scale; and the border cells do differ (the test can fail)."""
     _, _, h, w = crop.shape
     c = crop[..., margin:h - margin, margin:w - margin]
     f = full[..., dy + margin:dy + h - margin, dx + margin:dx + w - margin]
     assert c.numel() > 0
-    torch.testing.assert_close(c, f, atol=atol, rtol=1e-4)
+    scale = float(full.abs().max())
+    assert scale > 1e-3, "outputs too small for a meaningful comparison"
+    torch.testing.assert_close(c, f, atol=rel * scale, rtol=0)
+    edge = (crop[..., 0, :] - full[..., dy, dx:dx + w]).abs().max()
+    assert float(edge) > 100 * rel * scale  # padding at the crop's top edge changes those cells
+
+
+def features_and_attention(net, x):
+    f = net.backbone(torch.nn.functional.pad(x, (0, 0, net.pad_top(x.shape[-2]), 0)))
+    return f, net.attention(f)
 
 
 @pytest.mark.parametrize("backbone", ALL)
@@ -146,9 +163,10 @@ def test_fully_convolutional_crop_matches_full_image(backbone):
     x = torch.randn(1, 3, *full_hw)
     y0, x0, h, w = crop_box
     with torch.no_grad():
-        full = net.infer(x)[0]
-        crop = net.infer(x[..., y0:y0 + h, x0:x0 + w])[0]
-    interior_equal(full, crop, y0 // 16, x0 // 16, margin)
+        full = features_and_attention(net, x)
+        crop = features_and_attention(net, x[..., y0:y0 + h, x0:x0 + w])
+    for a, b in zip(full, crop):  # backbone features, attention logits
+        interior_equal(a, b, y0 // 16, x0 // 16, margin)
 
 
 def test_grid_is_anchored_at_the_image_bottom():
@@ -157,9 +175,10 @@ def test_grid_is_anchored_at_the_image_bottom():
     x = torch.randn(1, 3, 506, 640)
     assert net.pad_top(506) == 6 and net.pad_top(448) == 0 and net.pad_top(314) == 6
     with torch.no_grad():
-        full = net.infer(x)[0]                      # (1, 3, 32, 40): rows of the padded 512
-        crop = net.infer(x[..., 58:, 64:544])[0]    # bottom 448 rows: top at 58 = 4*16 - 6
-    interior_equal(full, crop, 4, 4, margin_cells("mobilenetv2"))
+        full = features_and_attention(net, x)                    # (1, C, 32, 40): the padded 512 rows
+        crop = features_and_attention(net, x[..., 58:, 64:544])  # bottom 448 rows: top 58 = 4*16 - 6
+    for a, b in zip(full, crop):
+        interior_equal(a, b, 4, 4, margin_cells("mobilenetv2"))
 
 
 @pytest.mark.parametrize("backbone", ALL)
@@ -167,11 +186,12 @@ def test_distance_cell_is_the_view_at_its_window(backbone):
     """distance(full)[i, j] is exactly the distance head on the 14 x 14 feature cells of the view
     whose top-left is (16 j, 16 i - pad); the last row is the view reaching the image bottom."""
     net = model(backbone)
-    x = torch.randn(1, 3, 314, 628)
+    x = torch.randn(1, 3, 314, 400)
     with torch.no_grad():
         f = net.backbone(torch.nn.functional.pad(x, (0, 0, net.pad_top(314), 0)))
-        dist = net.infer(x)[1]
-        for i, j in [(0, 0), (6, 5), (6, 26), (3, 17)]:
+        dist = net.distance(f)
+        assert dist.shape == (1, 3, 7, 12)
+        for i, j in [(0, 0), (6, 5), (6, 11), (3, 7)]:
             one = net.distance(f[..., i:i + 14, j:j + 14])
             assert one.shape == (1, 3, 1, 1)
             torch.testing.assert_close(dist[..., i, j], one[..., 0, 0], atol=1e-5, rtol=1e-5)
@@ -180,10 +200,10 @@ def test_distance_cell_is_the_view_at_its_window(backbone):
     assert 16 * (hd - 1) - net.pad_top(314) == 314 - 224
     # column j is the standard view centred at u = 16 j + 112, as the decoder and the sampler say
     lay = net.layout((314, 628))
-    for j in range(dist.shape[3]):
+    for j in range(net.output_hw((314, 628))[1][1]):
         u = 16 * j + 112
-        assert distance_column(u, lay, dist.shape[3]) == j
-        if u + 112 <= 628:
+        assert distance_column(u, lay, 27) == j
+        if u + 112 <= 628:  # the last column's view sticks out 12 px: the sampler clamps it at 404
             assert standard_view((314, 628), PartialLabel(0, u, 200.0, 5.0)) == (16 * j, 90)
 
 

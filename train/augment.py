@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import math
 import os
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 
 import cv2
 import numpy as np
@@ -46,11 +46,16 @@ def brightness(img, gain: float):
     return _like(_f32(img) * gain, img)
 
 
+def _luma(x):
+    """HxW luma of a float32 BGR image (cv2 uses the same Rec.601 weights as LUMA_BGR)."""
+    return cv2.cvtColor(x, cv2.COLOR_BGR2GRAY)
+
+
 def contrast(img, factor: float):
     """Stretch about the image's mean luma (factor < 1: flatter, as in haze or overcast)."""
     x = _f32(img)
-    mean = float((x.reshape(-1, 3) @ LUMA_BGR).mean())
-    return _like(mean + factor * (x - mean), img)
+    mean = float(np.dot(cv2.mean(x)[:3], LUMA_BGR))
+    return _like(x * factor + mean * (1.0 - factor), img)
 
 
 def gamma(img, g: float):
@@ -73,8 +78,8 @@ def white_balance(img, temperature: float, tint: float = 0.0):
 def saturation(img, factor: float):
     """Blend with the luma grey (0: grey, 1: unchanged, > 1: more colourful)."""
     x = _f32(img)
-    y = (x @ LUMA_BGR)[..., None]
-    return _like(y + factor * (x - y), img)
+    grey = cv2.cvtColor(_luma(x), cv2.COLOR_GRAY2BGR)
+    return _like(x * factor + grey * (1.0 - factor), img)
 
 
 def sensor_noise(img, rng, shot: float, read: float):
@@ -162,13 +167,13 @@ def geometric_jitter(img, scale: float = 1.0, shift_xy=(0.0, 0.0), roll_deg: flo
 # ------------------------------------------------------------------------------ configuration
 @dataclass(frozen=True)
 class AugmentConfig:
-    """Ranges and probabilities; (lo, hi) ranges are uniform, except those named ``log`` below."""
+    """Ranges and probabilities. (lo, hi) ranges are drawn uniformly, those marked log-uniform in log space."""
 
     name: str = "light"
     brightness: tuple = (0.75, 1.3)        # exposure gain, log-uniform
     dusk_prob: float = 0.0                 # chance of a dusk draw instead: gain and warmth below
     dusk_brightness: tuple = (0.33, 0.5)
-    dusk_temperature: tuple = (0.4, 0.85)
+    dusk_temperature: tuple = (-0.1, 0.85)  # the issue saw warm dusk; the campus sim renders it neutral
     dusk_gamma: tuple = (0.9, 1.12)        # milder tone curve: the dusk look is exposure + colour
     temperature: tuple = (-0.25, 0.25)     # colour temperature (white balance), warm > 0
     tint: tuple = (-0.05, 0.05)
@@ -202,6 +207,14 @@ class AugmentConfig:
     def to_dict(self) -> dict:
         return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
 
+    @classmethod
+    def from_dict(cls, d: dict) -> "AugmentConfig":
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise ValueError(f"augmentation config has unknown field(s) {', '.join(unknown)}")
+        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
+
 
 _OFF = dict(brightness=(1.0, 1.0), temperature=(0.0, 0.0), tint=(0.0, 0.0), contrast=(1.0, 1.0),
             gamma=(1.0, 1.0), saturation=(1.0, 1.0), noise_prob=0.0, blur_prob=0.0, motion_prob=0.0,
@@ -210,7 +223,7 @@ PRESETS = {
     "none": AugmentConfig(name="none", **_OFF),
     "light": AugmentConfig(),
     "strong": AugmentConfig(
-        name="strong", brightness=(0.5, 1.6), dusk_prob=0.25, temperature=(-0.45, 0.8), tint=(-0.12, 0.12),
+        name="strong", brightness=(0.5, 1.7), dusk_prob=0.3, temperature=(-0.45, 0.8), tint=(-0.12, 0.12),
         contrast=(0.6, 1.35), gamma=(0.7, 1.45), saturation=(0.45, 1.4),
         noise_prob=0.6, shot=(0.0005, 0.004), read=(0.002, 0.015),
         blur_prob=0.3, blur_sigma=(0.5, 1.8), motion_prob=0.2, motion_length=(3.0, 11.0),
@@ -357,20 +370,24 @@ def describe(p: AugmentParams) -> str:
 
 
 # ------------------------------------------------------------------------------ grid picture
-def render_grid(rows, rng, path, cols: int = 5, tile_w: int = 314) -> str:
-    """Write a PNG, one row per (image, augmenter, name): the original, then ``cols - 1`` draws."""
+def render_grid(rows, rng, path, cols: int = 5, tile_w: int = 256) -> str:
+    """Write a PNG, one row per (image, augmenter, name): the original, then ``cols - 1`` draws.
+    A row (list of images, None, name) shows those images as they are (e.g. real dusk frames)."""
     tiles = []
     for src, augmenter, name in rows:
-        th = round(src.shape[0] * tile_w / src.shape[1])
         for c in range(cols):
-            if c == 0:
+            if augmenter is None:
+                img, caption = (src[c], name) if c < len(src) else (np.full_like(src[0], 255), "")
+            elif c == 0:
                 img, caption = src, f"original ({name} below)"
             else:
                 p = augmenter.sample(rng, src.shape)
                 img, caption = augmenter.apply(src, p)[0], f"{name}: {describe(p)}"
+            th = round(img.shape[0] * tile_w / img.shape[1])
             t = cv2.resize(img, (tile_w, th), interpolation=cv2.INTER_AREA)
-            cv2.rectangle(t, (0, th - 15), (tile_w, th), (0, 0, 0), -1)
-            cv2.putText(t, caption, (3, th - 4), cv2.FONT_HERSHEY_SIMPLEX, 0.34, (255, 255, 255), 1, cv2.LINE_AA)
+            if caption:
+                cv2.rectangle(t, (0, th - 15), (tile_w, th), (0, 0, 0), -1)
+                cv2.putText(t, caption, (3, th - 4), cv2.FONT_HERSHEY_SIMPLEX, 0.29, (255, 255, 255), 1, cv2.LINE_AA)
             tiles.append(cv2.copyMakeBorder(t, 2, 2, 2, 2, cv2.BORDER_CONSTANT, value=(255, 255, 255)))
     h = max(t.shape[0] for t in tiles)
     tiles = [cv2.copyMakeBorder(t, 0, h - t.shape[0], 0, 0, cv2.BORDER_CONSTANT, value=(255, 255, 255)) for t in tiles]
@@ -378,10 +395,28 @@ def render_grid(rows, rng, path, cols: int = 5, tile_w: int = 314) -> str:
     path = os.fspath(path)
     os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
     tmp = f"{path}.tmp.png"
-    if not cv2.imwrite(tmp, grid):
+    if not cv2.imwrite(tmp, grid, [cv2.IMWRITE_PNG_COMPRESSION, 9]):
         raise OSError(f"{path}: cannot write the grid picture")
     os.replace(tmp, path)
     return path
+
+
+def sim_frames(seed: int = 0):
+    """(day frames, dusk frames) from the synthetic campus (train/sim): demo_00 and the dusk test drive."""
+    from train.sim.campus import default_camera, plan_campus
+    from train.sim.ground import build_ground
+    from train.sim.render import Renderer
+
+    camera = default_camera()
+    world, jobs, _ = plan_campus(seed, small=True, camera=camera)
+    ground = build_ground(world)
+    frames = {}
+    for plan, light, _ in jobs:
+        if plan.name in ("demo_00", "test_00"):
+            r = Renderer(world, ground, camera, light, plan.seed)
+            idx = [len(plan) // 5, len(plan) // 2, 4 * len(plan) // 5, len(plan) // 3]
+            frames[plan.name] = [r.render(plan.frame_xy[i], float(plan.frame_yaw[i]), i) for i in idx]
+    return frames["demo_00"], frames["test_00"]
 
 
 def demo_scene(seed: int = 0, hw=(314, 628), junction: bool = False) -> np.ndarray:
@@ -428,15 +463,22 @@ def main(argv=None) -> int:
 
     ap = argparse.ArgumentParser(description="render a grid of augmented views to a PNG")
     ap.add_argument("--out", default="docs/img/augment_grid.png")
-    ap.add_argument("--images", nargs="*", default=[], help="BGR pictures to use (default: drawn campus roads)")
+    ap.add_argument("--images", nargs="*", default=[], help="BGR pictures to augment (default: drawn roads)")
+    ap.add_argument("--sim", action="store_true", help="augment synthetic-campus day frames; show its dusk frames")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
-    srcs = [cv2.imread(p) for p in args.images] or [demo_scene(1), demo_scene(2, junction=True)]
-    if any(s is None for s in srcs):
-        raise OSError("cannot read one of --images")
+    reference = []
+    if args.sim:
+        srcs, reference = sim_frames(args.seed)
+    else:
+        srcs = [cv2.imread(p) for p in args.images] or [demo_scene(1), demo_scene(2, junction=True)]
+        if any(s is None for s in srcs):
+            raise OSError("cannot read one of --images")
     dusk = Augmenter(replace(PRESETS["strong"], name="dusk", dusk_prob=1.0))
-    rows = [(srcs[0], Augmenter("strong"), "strong"), (srcs[-1], Augmenter("strong"), "strong"),
-            (srcs[0], Augmenter("light"), "light"), (srcs[-1], dusk, "strong, dusk draws")]
+    rows = [(srcs[0], Augmenter("strong"), "strong"), (srcs[1 % len(srcs)], Augmenter("strong"), "strong"),
+            (srcs[2 % len(srcs)], Augmenter("light"), "light"), (srcs[1 % len(srcs)], dusk, "strong, dusk draws")]
+    if reference:
+        rows.append((reference, None, "real dusk frame (test drive, not augmented)"))
     print(render_grid(rows, np.random.default_rng(args.seed), args.out))
     return 0
 

@@ -70,6 +70,13 @@ class ViewSampler:
             raise ValueError("no labelled frames to train on")
         self.store, self.examples, self.size = store, list(examples), view_size
         self.kinds, self.mirror, self.augmenter = tuple(kinds), mirror, augmenter
+        # Standard views carry the distance target, which rests on the camera's fixed geometry:
+        # they get the photometric part of the augmentation only, never shift / scale / roll.
+        self.augmenter_fixed = None
+        if augmenter is not None:
+            from dataclasses import replace
+
+            self.augmenter_fixed = type(augmenter)(replace(augmenter.config, geometric_prob=0.0))
         self.mean, self.std = mean, std
         cls = np.array([e.label.cls for e in self.examples])
         self.by_class = [np.flatnonzero(cls == c) for c in range(len(CLASSES))]
@@ -99,7 +106,8 @@ class ViewSampler:
             view = got[0]
             pixels = crop(img, view)
             if self.augmenter is not None:
-                pixels = self.augmenter(pixels, rng)
+                aug = self.augmenter_fixed if view.kind == "S" else self.augmenter
+                pixels, _ = aug(np.ascontiguousarray(pixels), rng)
             crops.append(np.ascontiguousarray(pixels))
             views.append(view)
         targets = {k: torch.from_numpy(v) for k, v in stack_targets(views).items()}

@@ -9,13 +9,17 @@ DESCRIPTION = (
 
 
 def add_arguments(p):
-    p.add_argument("--interface", help="python-can interface (virtual, socketcan, remote, ...); default: python-can config")
+    p.add_argument("--interface",
+                   help="python-can interface (virtual, socketcan, remote, ...); default: python-can config")
     p.add_argument("--channel", help="channel (vcan0, a virtual channel name, ws://127.0.0.1:PORT/ for remote)")
     p.add_argument("--bitrate", type=int, help="bitrate for interfaces that set it (the protocol uses 500000)")
+    p.add_argument("--can-context", metavar="NAME",
+                   help="python-can config section / CAN_*_NAME environment suffix to read the bus from")
     p.add_argument("--intent", default="straight", choices=("straight", "left", "right", "stop"),
                    help="direction wanted at the next junction (default straight)")
     p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds (default: run until Ctrl-C)")
     p.add_argument("--log", metavar="FILE", help="write every event (decisions, rejections, timeouts) as JSON lines")
+    p.add_argument("--candump", metavar="FILE.log", help="record every frame (received and sent) as a candump .log")
     p.add_argument("--summary-json", metavar="FILE", help="write the final counts as JSON")
     p.add_argument("--quiet", action="store_true", help="do not print decisions as they change")
 
@@ -42,13 +46,17 @@ def run(args) -> int:
 
     if args.duration is not None and args.duration <= 0:
         raise ValueError(f"--duration must be positive, got {args.duration}")
-    bus = open_bus(interface=args.interface, channel=args.channel, bitrate=args.bitrate)
+    import can
+
+    bus = open_bus(interface=args.interface, channel=args.channel, bitrate=args.bitrate,
+                   config_context=args.can_context)
+    recorder = can.Logger(f"{args.candump}.partial.log") if args.candump else None
     stop = threading.Event()
     previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())
     log_tmp = f"{args.log}.partial" if args.log else None
     log = open(log_tmp, "w") if log_tmp else None
     try:
-        ctl = DriveController(bus, intent=args.intent, log=log, echo=None if args.quiet else print)
+        ctl = DriveController(bus, intent=args.intent, log=log, echo=None if args.quiet else print, recorder=recorder)
         print(f"controller-sim on {bus.channel_info}, intent {args.intent}"
               + (f", for {args.duration:g} s" if args.duration else ", Ctrl-C to stop"), flush=True)
         try:
@@ -61,6 +69,9 @@ def run(args) -> int:
         if log is not None:
             log.close()
             os.replace(log_tmp, args.log)
+        if recorder is not None:
+            recorder.stop()
+            os.replace(f"{args.candump}.partial.log", args.candump)
 
     kinds = {k: v for k, v in summary["kinds"].items() if v}
     print(f"received {summary['received']} frames: {summary['accepted']} accepted, {summary['rejected']} rejected")

@@ -6,13 +6,15 @@ cv_bridge maps them (OpenCV names a pattern by its second row, so ROS rggb = Ope
 from __future__ import annotations
 
 import sys
+from functools import lru_cache
 
 import numpy as np
 
 from .common import ImporterError
 
-# encoding -> (channels, numpy dtype, OpenCV conversion to BGR or None)
+@lru_cache(maxsize=1)
 def _layouts():
+    """encoding (lower case) -> (channels, numpy dtype, OpenCV conversion to BGR or None)."""
     import cv2
 
     return {

@@ -175,25 +175,34 @@ def dirichlet(conc, rng):
 
 
 # --- duplicates -------------------------------------------------------------------------
-def log_marginal(n, s1, s2, prior: NIX2Prior):
-    """log p(x_1..n) under the NIX2 prior (conjugate; the sufficient statistics n, sum, sum sq)."""
-    ybar = s1 / n if n > 0 else 0.0
-    ss = max(s2 - n * ybar * ybar, 0.0)
-    kn, nun = prior.kappa0 + n, prior.nu0 + n
-    scale_n = prior.nu0 * prior.sigmasq0 + ss + (n * prior.kappa0 / kn) * (ybar - prior.mu0) ** 2
-    return (math.lgamma(nun / 2) - math.lgamma(prior.nu0 / 2) + 0.5 * math.log(prior.kappa0 / kn)
-            + (prior.nu0 / 2) * math.log(prior.nu0 * prior.sigmasq0) - (nun / 2) * math.log(scale_n)
-            - (n / 2) * math.log(math.pi))
+def _log_marginal(groups, prior: NIX2Prior):
+    """log p(data) under one shared variance s2 ~ Scaled-Inv-chi2(nu0, sigmasq0) and a mean per
+    group, mu_g ~ N(mu0, s2/kappa0); groups are sufficient statistics (n, sum, sum of squares).
+    With one group this is the ordinary conjugate NIX2 marginal likelihood."""
+    n_all, scale, half_log_k = 0.0, prior.nu0 * prior.sigmasq0, 0.0
+    for n, s1, s2 in groups:
+        ybar = s1 / n if n > 0 else 0.0
+        kn = prior.kappa0 + n
+        scale += max(s2 - n * ybar * ybar, 0.0) + (n * prior.kappa0 / kn) * (ybar - prior.mu0) ** 2
+        half_log_k += 0.5 * math.log(prior.kappa0 / kn)
+        n_all += n
+    nun = prior.nu0 + n_all
+    return (math.lgamma(nun / 2) - math.lgamma(prior.nu0 / 2) + half_log_k
+            + (prior.nu0 / 2) * math.log(prior.nu0 * prior.sigmasq0) - (nun / 2) * math.log(scale)
+            - (n_all / 2) * math.log(math.pi))
 
 
 def merge_indistinguishable(y, z, prior: NIX2Prior):
-    """Greedily merge pairs of states whose pooled data has a higher conjugate marginal
-    likelihood than the two apart (a Bayes factor > 1), so the data says they are one state.
+    """Greedily merge pairs of states whose means the data cannot tell apart: a Bayes factor
+    of one mean against two means (with one shared variance in both, so that a split by noise
+    level alone does not count) that favours one mean.
 
     Weak-limit Gibbs sampling mixes slowly between a state and its duplicate: whole segments
     can sit in a copy of a state with the same emission, which the likelihood cannot penalise
-    and the prior penalises only weakly.  Returns z with merged states relabelled (the label
-    kept is the larger state's)."""
+    and the prior penalises only weakly; and such a copy tends to collect the segments that
+    happen to be quieter, so the ordinary NIX2 Bayes factor (variances apart) keeps it.  The
+    action mapping uses the means only.  Returns z relabelled (the larger state's label kept).
+    """
     z = z.copy()
     stats = {int(k): (float(np.sum(z == k)), float(y[z == k].sum()), float((y[z == k] ** 2).sum()))
              for k in np.unique(z)}
@@ -204,7 +213,7 @@ def merge_indistinguishable(y, z, prior: NIX2Prior):
             for b in keys[i + 1:]:
                 sa, sb = stats[a], stats[b]
                 pooled = tuple(x + w for x, w in zip(sa, sb))
-                gain = log_marginal(*pooled, prior) - log_marginal(*sa, prior) - log_marginal(*sb, prior)
+                gain = _log_marginal([pooled], prior) - _log_marginal([sa, sb], prior)
                 if gain > best:
                     best, pair = gain, (a, b)
         if pair is None:

@@ -21,6 +21,7 @@ Shapes for a view (N, 3, 224, 224) and a full frame (1, 3, 314, 628), K = 3:
 """
 from __future__ import annotations
 
+import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
@@ -62,8 +63,9 @@ class TraceNet(nn.Module):
         return (self.cfg.view_size - int(height)) % self.stride
 
     def _prepare(self, x):
-        self._check_input(x)
-        pad = self.pad_top(x.shape[-2])
+        if not torch.jit.is_tracing():  # export traces one fixed size; skip the shape checks there
+            self._check_input(x)
+        pad = self.pad_top(x.shape[-2])  # a constant for a fixed-size export
         return F.pad(x, (0, 0, pad, 0)) if pad else x  # (N, 3, H + pad, W)
 
     def forward(self, x) -> dict:

@@ -51,8 +51,8 @@ def _connected(nodes, edges) -> bool:
 
 
 def campus_graph(rng, small: bool) -> RoadGraph:
-    nx, ny = (3, 3) if small else (5, 4)
-    lo, hi = (30.0, 38.0) if small else (32.0, 50.0)
+    nx, ny = (3, 3) if small else (6, 5)
+    lo, hi = (28.0, 36.0) if small else (26.0, 38.0)
     for _attempt in range(200):
         xs = np.r_[0.0, np.cumsum(rng.uniform(lo, hi, nx - 1))]
         ys = np.r_[0.0, np.cumsum(rng.uniform(lo, hi, ny - 1))]
@@ -72,7 +72,7 @@ def campus_graph(rng, small: bool) -> RoadGraph:
         # thin the grid: T-junctions and bends appear where edges go
         keep = list(cand)
         order = rng.permutation(len(cand))
-        target_removed = int(len(cand) * (0.18 if small else 0.22))
+        target_removed = int(round(len(cand) * (0.15 if small else 0.12)))
         removed = 0
         for k in order:
             if removed >= target_removed:
@@ -119,7 +119,7 @@ def campus_graph(rng, small: bool) -> RoadGraph:
 def plan_demo_route(graph: RoadGraph, rng, small: bool) -> list:
     from .routes import plan_route, route_features, route_length
 
-    target = 75.0 if small else 250.0
+    target = 50.0 if small else 240.0
 
     def score(nodes):
         f = route_features(graph, nodes)
@@ -131,7 +131,7 @@ def plan_demo_route(graph: RoadGraph, rng, small: bool) -> list:
                 - abs(length - target) / 5
         kinds = ["left_junction", "right_junction", "left_t", "right_t", "left_bend", "right_bend"]
         have = sum(1 for k in kinds if f[k] > 0)
-        return 12 * have + 3 * min(f["straight_past_branch"], 5) + 5 * f["dead_end"] \
+        return 12 * have + 5 * min(f["straight_past_branch"], 6) + 5 * f["dead_end"] \
             + min(lefts, 4) + min(rights, 4) - abs(length - target) / 6
     return plan_route(graph, rng, target, score, attempts=1500 if small else 4000)
 
@@ -139,7 +139,7 @@ def plan_demo_route(graph: RoadGraph, rng, small: bool) -> list:
 def plan_test_route(graph: RoadGraph, rng, demo: list, small: bool) -> list:
     from .routes import plan_route, route_features, route_length
 
-    target = 60.0 if small else 230.0
+    target = 40.0 if small else 230.0
     fwd = {(a, b) for a, b in zip(demo, demo[1:])}
     rev = {(b, a) for a, b in fwd}
 

@@ -144,8 +144,9 @@ def route_length(graph: RoadGraph, nodes: list) -> float:
     return float(sum(np.linalg.norm(graph.pos(b) - graph.pos(a)) for a, b in zip(nodes, nodes[1:])))
 
 
-def random_walk(graph: RoadGraph, rng, start_edge: tuple, max_len: float) -> list:
-    """A walk without reusing an edge and without U-turns, up to about max_len metres."""
+def random_walk(graph: RoadGraph, rng, start_edge: tuple, max_len: float, p_straight: float = 0.5) -> list:
+    """A walk without reusing an edge and without U-turns, up to about max_len metres; where
+    the road goes straight on it does so with probability p_straight."""
     a, b = start_edge
     nodes = [a, b]
     used = {frozenset((a, b))}
@@ -155,7 +156,11 @@ def random_walk(graph: RoadGraph, rng, start_edge: tuple, max_len: float) -> lis
                    if frozenset((m.node, m.to)) not in used]
         if not options:
             break
-        m = options[int(rng.integers(len(options)))]
+        straight = [m for m in options if m.kind == "straight"]
+        if straight and len(options) > 1 and rng.random() < p_straight:
+            m = straight[0]
+        else:
+            m = options[int(rng.integers(len(options)))]
         used.add(frozenset((m.node, m.to)))
         nodes.append(m.to)
         length += float(np.linalg.norm(graph.pos(m.to) - graph.pos(m.node)))
@@ -173,7 +178,7 @@ def plan_route(graph: RoadGraph, rng, target_len: float, score_fn, attempts: int
         start = directed[int(rng.integers(len(directed)))]
         if graph.degree(start[0]) == 1 and graph.degree(start[1]) == 1:
             continue
-        nodes = random_walk(graph, rng, start, target_len * 1.15)
+        nodes = random_walk(graph, rng, start, target_len * 1.15, float(rng.uniform(0.2, 0.8)))
         if len(nodes) < 3:
             continue
         sc = score_fn(nodes)

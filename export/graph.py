@@ -1,0 +1,148 @@
+"""TraceNet -> one ONNX graph: (input stage) -> top pad -> backbone -> attention, distance.
+
+Two parts, joined here:
+
+* the network (backbone + attention + distance heads; the top-1 head is left out) exported by
+  torch's TorchScript exporter (``torch.onnx.export(dynamo=False)``) on an input that is already
+  padded.  The dynamo exporter needs onnxscript, which this project does not install, and for a
+  plain CNN the TorchScript trace gives the same Conv/Clip/Add graph.  The network is traced
+  once with dynamic batch, height and width.
+* a small hand-built input stage in front, written with onnx.helper so it stays a handful of
+  nodes and is right for every input height: the grid is anchored at the image bottom, so an
+  input of height H gets pad = (view - H) mod 16 rows of zeros on top (TraceNet._prepare).  A
+  traced F.pad bakes in the pad of the tracing size (6 rows for H = 314: wrong at H = 224) and
+  the exporter spells a dynamic one as ~20 shape nodes; here it is Shape, Sub, Mod, Concat, Pad.
+  With ``nhwc_uint8`` the stage also takes the camera's uint8 H x W x 3 frame in its own colour
+  order and does Transpose, Cast, channel reverse (BGR -> RGB), Mul, Add: the preprocessing the
+  runtime would otherwise do in numpy.
+
+A clean-up pass then turns Constant nodes into initializers and removes the exporter's Identity
+nodes (it deduplicates equal weights through them), so the file reads as the network it is.
+"""
+from __future__ import annotations
+
+import io
+import warnings
+
+import numpy as np
+import onnx
+import torch
+import torch.nn as nn
+from onnx import TensorProto, helper, numpy_helper
+
+from runtime.errors import TraceNetError
+
+INPUT = "image"
+PADDED = "padded"          # the network's input inside the joined graph
+OUTPUTS = ("attention", "distance")
+STAGE_PREFIX = "input/"    # names of the input-stage nodes (quantisation leaves them in float)
+DEFAULT_OPSET = 18
+OPSETS = range(17, 21)     # what torch 2.13's TorchScript exporter writes and ORT >= 1.17 reads
+
+
+class Network(nn.Module):
+    """padded normalised NCHW -> (attention logits, distance metres): TraceNet.infer minus _prepare."""
+
+    def __init__(self, net):
+        super().__init__()
+        self.net = net
+
+    def forward(self, x):
+        f = self.net.backbone(x)
+        return self.net.attention(f), self.net.distance(f)
+
+
+def export_network(model, opset: int = DEFAULT_OPSET, trace_hw=(320, 640)):
+    """The traced network as an onnx.ModelProto; input PADDED (N, 3, H, W) float, dynamic."""
+    net = Network(model).eval()  # a fresh wrapper is in training mode; export would restore that
+    x = torch.zeros(1, 3, *trace_hw)
+    buf = io.BytesIO()
+    with warnings.catch_warnings(), torch.no_grad():
+        warnings.simplefilter("ignore")  # the legacy exporter's deprecation and tracer notes
+        torch.onnx.export(
+            net, (x,), buf, dynamo=False, opset_version=int(opset), do_constant_folding=True,
+            input_names=[PADDED], output_names=list(OUTPUTS),
+            dynamic_axes={PADDED: {0: "batch", 2: "padded_height", 3: "width"},
+                          OUTPUTS[0]: {0: "batch", 2: "attention_height", 3: "attention_width"},
+                          OUTPUTS[1]: {0: "batch", 2: "distance_height", 3: "distance_width"}})
+    model.eval()
+    return onnx.load_from_string(buf.getvalue())
+
+
+def clean(model):
+    """Constant nodes -> initializers, Identity nodes bypassed, unused initializers dropped."""
+    g = model.graph
+    outputs = {o.name for o in g.output}
+    rename, keep = {}, []
+    for node in g.node:
+        node.input[:] = [rename.get(i, i) for i in node.input]
+        if node.op_type == "Constant" and len(node.attribute) == 1 and node.attribute[0].name == "value":
+            t = numpy_helper.to_array(node.attribute[0].t)
+            g.initializer.append(numpy_helper.from_array(t, node.output[0]))
+        elif node.op_type == "Identity" and node.output[0] not in outputs:
+            rename[node.output[0]] = node.input[0]
+        else:
+            keep.append(node)
+    del g.node[:]
+    g.node.extend(keep)
+    used = {i for n in g.node for i in n.input} | outputs
+    inits = [t for t in g.initializer if t.name in used]
+    del g.initializer[:]
+    g.initializer.extend(inits)
+    return model
+
+
+def _input_stage(cfg, nhwc_uint8: bool, color: str):
+    """(nodes, initializers, graph input) from INPUT to PADDED."""
+    stride = 16
+    mean, std = np.asarray(cfg.mean, np.float32), np.asarray(cfg.std, np.float32)
+    nodes, inits = [], []
+
+    def const(name, value, dtype):
+        inits.append(numpy_helper.from_array(np.asarray(value, dtype), STAGE_PREFIX + name))
+        return STAGE_PREFIX + name
+
+    def node(op, inputs, name, **attrs):
+        nodes.append(helper.make_node(op, inputs, [STAGE_PREFIX + name], name=STAGE_PREFIX + name, **attrs))
+        return STAGE_PREFIX + name
+
+    if nhwc_uint8:
+        inp = helper.make_tensor_value_info(INPUT, TensorProto.UINT8, ["batch", "height", "width", 3])
+        h_axis = 1
+        x = node("Transpose", [INPUT], "nchw_uint8", perm=[0, 3, 1, 2])  # on bytes: 4x less to move
+        x = node("Cast", [x], "nchw", to=TensorProto.FLOAT)
+        if color == "BGR":  # the network was trained on RGB
+            x = node("Gather", [x, const("bgr_to_rgb", [2, 1, 0], np.int64)], "rgb", axis=1)
+        # (pixel / 255 - mean) / std == pixel * scale + bias
+        x = node("Mul", [x, const("scale", (1.0 / (255.0 * std)).reshape(1, 3, 1, 1), np.float32)], "scaled")
+        x = node("Add", [x, const("bias", (-mean / std).reshape(1, 3, 1, 1), np.float32)], "normalised")
+    else:
+        inp = helper.make_tensor_value_info(INPUT, TensorProto.FLOAT, ["batch", 3, "height", "width"])
+        h_axis, x = 2, INPUT
+    # pad = (view - H) mod 16 zero rows on top; Mod of int64 takes the divisor's sign, so 0..15
+    h = node("Shape", [INPUT], "height", start=h_axis, end=h_axis + 1)
+    short = node("Sub", [const("view", [cfg.view_size], np.int64), h], "view_minus_height")
+    pad = node("Mod", [short, const("stride", [stride], np.int64)], "pad_rows")
+    pads = node("Concat", [const("zeros2", [0, 0], np.int64), pad, const("zeros5", [0] * 5, np.int64)],
+                "pads", axis=0)
+    nodes.append(helper.make_node("Pad", [x, pads], [PADDED], name=STAGE_PREFIX + "pad_top", mode="constant"))
+    return nodes, inits, inp
+
+
+def build_graph(model, opset: int = DEFAULT_OPSET, nhwc_uint8: bool = True, color: str = "BGR"):
+    """The full inference graph (onnx.ModelProto, no metadata yet), checked by onnx.checker."""
+    if int(opset) not in OPSETS:
+        raise TraceNetError(f"--opset {opset}: choose {OPSETS.start}..{OPSETS.stop - 1}")
+    if color not in ("RGB", "BGR"):
+        raise TraceNetError(f"colour order {color!r}: choose RGB or BGR")
+    if not nhwc_uint8 and color != "RGB":
+        raise TraceNetError("the NCHW-float input is normalised RGB; BGR needs --nhwc-uint8")
+    net = clean(export_network(model, opset))
+    nodes, inits, inp = _input_stage(model.cfg, nhwc_uint8, color)
+    g = net.graph
+    graph = helper.make_graph(nodes + list(g.node), "tracenet", [inp], list(g.output),
+                              inits + list(g.initializer))
+    out = helper.make_model(graph, opset_imports=list(net.opset_import), producer_name="tracenet",
+                            ir_version=net.ir_version)
+    onnx.checker.check_model(out, full_check=True)
+    return out

@@ -1,0 +1,160 @@
+"""Checkpoint -> one verified, self-describing ONNX file, written atomically.
+
+Order of work (each step raises TraceNetError with one line on failure):
+  1. the destination: a temporary file is created next to it first, so an unwritable place
+     fails before any work is done;
+  2. the checkpoint (train.checkpoint.load_checkpoint: missing, truncated, other architecture);
+  3. the graph (export/graph.py) with its metadata (export/metadata.py), saved to the temporary;
+  4. the checks on that file (export/verify.py);
+  5. with int8: calibrate, quantise, check, measure accuracy and speed against fp32, gate
+     (export/quantize.py);
+  6. os.replace onto the destination.  Until then the destination is untouched; every
+     temporary is removed whatever happens.
+"""
+from __future__ import annotations
+
+import dataclasses
+import os
+import tempfile
+from pathlib import Path
+
+from runtime.errors import TraceNetError
+
+from . import graph, metadata, quantize, verify
+
+
+def parse_size(text: str) -> tuple:
+    """'314x628' (height x width) -> (314, 628)."""
+    try:
+        h, w = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise TraceNetError(f"--input-size {text!r}: write HEIGHTxWIDTH, e.g. 314x628") from None
+    return h, w
+
+
+def _temp_next_to(out: Path, tag: str) -> Path:
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=f".{tag}.tmp", dir=out.parent)
+    except OSError as e:
+        raise TraceNetError(f"{out}: cannot write the model there ({e.strerror or e})") from None
+    os.close(fd)
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; the model is an ordinary file
+    return Path(tmp)
+
+
+def _save(onnx_model, path: Path):
+    import onnx
+
+    onnx.save(onnx_model, str(path))
+    with open(path, "rb+") as f:  # on disk before the rename makes it the destination
+        os.fsync(f.fileno())
+
+
+def export_checkpoint(checkpoint, out, input_hw=(314, 628), nhwc_uint8: bool = True, color: str | None = None,
+                      opset: int = graph.DEFAULT_OPSET, int8: bool = False, calib=(), eval_drives=(),
+                      calib_frames: int = 64, max_drop: float = 1.0, log=print) -> dict:
+    """Export checkpoint to out; returns a report (checks, numbers).  See the module docstring."""
+    out = Path(out)
+    if out.is_dir():
+        raise TraceNetError(f"{out}: is a folder; give the model file's name, e.g. {out / 'model.onnx'}")
+    color = color or ("BGR" if nhwc_uint8 else "RGB")
+    if int8 and not calib:
+        raise TraceNetError("--int8 needs calibration drives: --calib DRIVE...")
+    temps = [_temp_next_to(out, "fp32")]
+    try:
+        from train.checkpoint import load_checkpoint
+
+        model, cfg, payload = load_checkpoint(checkpoint)
+        if min(input_hw) < cfg.view_size:
+            raise TraceNetError(f"--input-size {input_hw[0]}x{input_hw[1]}: both sides must be at least "
+                                f"the view size {cfg.view_size}")
+        log(f"export {cfg.backbone} (x{cfg.width_mult}) from {checkpoint}: opset {opset}, "
+            f"input {'NHWC-uint8 ' + color if nhwc_uint8 else 'NCHW-float RGB'} {input_hw[0]}x{input_hw[1]}")
+        prov = metadata.provenance(checkpoint, payload, opset)
+        layout = metadata.model_layout(model, input_hw, nhwc_uint8, color, prov)
+        grid_note = metadata.grid_note(model, input_hw)
+        onnx_model = graph.build_graph(model, opset, nhwc_uint8, color)
+        metadata.set_metadata(onnx_model, metadata.metadata_props(layout, grid_note), _doc(cfg, input_hw))
+        _save(onnx_model, temps[0])
+        report = {"fp32": _check_fp32(temps[0], layout, model, input_hw, log), "file": str(out)}
+        final = temps[0]
+        if int8:
+            temps.append(_temp_next_to(out, "int8"))
+            report["int8"] = _int8(temps[0], temps[1], layout, grid_note, model, cfg, input_hw, calib,
+                                   eval_drives, calib_frames, max_drop, log)
+            final = temps[1]
+        os.replace(final, out)
+        temps.remove(final)
+        report["bytes"] = out.stat().st_size
+        log(f"wrote {out} ({report['bytes'] / 1e6:.1f} MB)")
+        return report
+    finally:
+        for t in temps:
+            t.unlink(missing_ok=True)
+
+
+def _doc(cfg, input_hw) -> str:
+    return (f"TraceNet {cfg.backbone} x{cfg.width_mult}: road-affordance attention logits and distance maps "
+            f"for a full frame (declared {input_hw[0]}x{input_hw[1]}); see metadata_props tracenet.*")
+
+
+def _check_fp32(path, layout, model, input_hw, log) -> dict:
+    sess = verify.session(path)
+    sizes = [(224, 224), tuple(input_hw), verify.ODD_SIZE]
+    diffs = verify.check_against_torch(sess, layout, model, sizes)
+    log("check ONNX Runtime vs torch: " + ", ".join(f"{k} max |diff| {v:.1e}" for k, v in diffs.items())
+        + f" (limit {verify.ATOL_FP32:g})")
+    margin = verify.receptive_margin(model)
+    sliding = verify.check_sliding_window(sess, layout, model, input_hw, margin)
+    log("check sliding window: " + ", ".join(
+        f"{f['size']} {f['attention_cells']} attention + {f['distance_cells']} distance cells equal "
+        f"(max |diff| {f['max_diff']:.1e})" for f in sliding["frames"]) + f", {margin} cells from the crop's edges")
+    return {"torch_max_diff": diffs, "sliding_window": sliding}
+
+
+def _int8(fp32_path, int8_path, layout, grid_note, model, cfg, input_hw, calib, eval_drives, n_frames,
+          max_drop, log) -> dict:
+    import onnx
+
+    from runtime.drivelog import read_drive
+
+    if not eval_drives:
+        eval_drives = [p for p in calib if read_drive(p).truth is not None]
+        if not eval_drives:
+            raise TraceNetError("--int8 needs an evaluation drive with truth.jsonl: --eval-drive DRIVE")
+        log("int8: no --eval-drive; measuring the accuracy change on the calibration drives (optimistic)")
+    frames = quantize.calibration_frames(calib, n_frames, input_hw)
+    log(f"int8: calibrating on {len(frames)} frames from {len(calib)} drive(s)")
+    info = quantize.quantize(fp32_path, int8_path, layout, frames)
+    q = onnx.load(str(int8_path))
+
+    def stamp(extra):
+        prov = dict(layout.provenance, precision="int8", quantization={**info, **extra})
+        lay = dataclasses.replace(layout, provenance=prov)
+        metadata.set_metadata(q, metadata.metadata_props(lay, grid_note), q.doc_string + " (int8 QDQ)")
+        _save(q, int8_path)
+
+    stamp({"calibration_drives": [Path(p).name for p in calib]})
+    sess = verify.session(int8_path)
+    verify.check_outputs_sane(sess, layout, model, [(224, 224), tuple(input_hw), verify.ODD_SIZE])
+    sliding = verify.check_sliding_window(sess, layout, model, input_hw, verify.receptive_margin(model), atol=1e-3)
+    where = ", ".join(Path(p).name for p in eval_drives)
+    acc32 = quantize.direction_accuracy(fp32_path, eval_drives)
+    acc8 = quantize.direction_accuracy(int8_path, eval_drives)
+    ms32 = quantize.ms_per_frame(fp32_path, layout, input_hw)
+    ms8 = quantize.ms_per_frame(int8_path, layout, input_hw)
+    result = {"fp32_direction_accuracy": acc32["direction_accuracy"], "int8_direction_accuracy": acc8["direction_accuracy"],
+              "fp32_image_accuracy": acc32["image_accuracy"], "int8_image_accuracy": acc8["image_accuracy"],
+              "fp32_distance_l1_m": acc32["distance_l1_m"], "int8_distance_l1_m": acc8["distance_l1_m"],
+              "eval_frames": acc32["frames"], "eval_drives": [Path(p).name for p in eval_drives],
+              "fp32_ms": ms32, "int8_ms": ms8, "speedup": ms32 / ms8, "sliding_window": sliding}
+    log(f"int8: direction accuracy {100 * acc32['direction_accuracy']:.1f} % -> {100 * acc8['direction_accuracy']:.1f} % "
+        f"on {where} ({acc32['frames']} frames); {ms32:.1f} -> {ms8:.1f} ms per {input_hw[1]}x{input_hw[0]} frame "
+        f"on 1 thread ({ms32 / ms8:.2f}x)")
+    result["accuracy_drop_points"] = quantize.gate(acc32, acc8, max_drop, where)
+    stamp({"calibration_drives": [Path(p).name for p in calib],
+           "eval": {k: v for k, v in result.items() if k != "sliding_window"}})
+    return result

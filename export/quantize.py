@@ -1,0 +1,139 @@
+"""int8: static QDQ quantisation with calibration frames from drive logs, and its accuracy gate.
+
+ONNX Runtime's quantize_static, QDQ format, u8s8 (activations QUInt8 asymmetric, weights QInt8
+symmetric per output channel): the combination ONNX Runtime's x86 kernels (VNNI) run fastest;
+s8s8 was measured slower (issue 5).  The input stage of the graph (uint8 frame -> normalised
+float, top pad; export/graph.py) stays in float: it is cheap, and quantising it would round the
+normalised pixels twice.  The first convolution's input is quantised where the stage ends.
+
+Calibration frames are read from the drives (runtime.drivelog.read_drive), spread evenly over
+all their frames and resized to the declared input size exactly as `tracenet evaluate` feeds
+an ONNX model (train/evaluate.py OnnxPredictor), then fed in the file's own input format.
+
+The gate: direction-level accuracy (train.metrics.CompleteAffordanceScore, the shared decoder
+runtime.decode.decode, truth.jsonl) of the fp32 and the int8 file on the evaluation drives,
+both through the runtime's ModelSession; a drop of more than `max_drop` points refuses the file.
+"""
+from __future__ import annotations
+
+import logging
+import time
+from contextlib import contextmanager
+
+import numpy as np
+
+from runtime.errors import TraceNetError
+
+from .graph import STAGE_PREFIX
+from .verify import feed, session
+
+
+class QuantizationRefused(TraceNetError):
+    pass
+
+
+def _resize(img, hw):
+    import cv2
+
+    if img.shape[:2] == tuple(hw):
+        return img
+    shrink = img.shape[0] > hw[0] and img.shape[1] > hw[1]
+    return cv2.resize(img, (hw[1], hw[0]), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
+
+
+def calibration_frames(drive_paths, n: int, hw) -> list:
+    """n BGR frames at hw = (H, W), evenly spread over all frames of the drives."""
+    from runtime.drivelog import read_drive
+
+    drives = [read_drive(p) for p in drive_paths]
+    index = [(d, i) for d in drives for i in range(len(d))]
+    if not index:
+        raise TraceNetError(f"--calib {' '.join(map(str, drive_paths))}: no frames to calibrate with")
+    picks = np.unique(np.linspace(0, len(index) - 1, min(n, len(index))).round().astype(int))
+    return [_resize(index[k][0].image(index[k][1]), hw) for k in picks]
+
+
+def _reader(input_name, layout, frames):
+    from onnxruntime.quantization import CalibrationDataReader
+
+    class FrameReader(CalibrationDataReader):
+        def __init__(self):
+            self._it = iter(frames)
+
+        def get_next(self):
+            img = next(self._it, None)
+            return None if img is None else {input_name: feed(layout, img)}
+
+    return FrameReader()
+
+
+@contextmanager
+def _quiet_root_logger():
+    """quantize_static logs advice through the root logger; keep the export's output readable."""
+    root = logging.getLogger()
+    level = root.level
+    root.setLevel(logging.ERROR)
+    try:
+        yield
+    finally:
+        root.setLevel(level)
+
+
+def quantize(fp32_path, int8_path, layout, frames) -> dict:
+    """Write the u8s8 QDQ model of fp32_path to int8_path; returns what was done (provenance)."""
+    import onnx
+    from onnxruntime.quantization import CalibrationMethod, QuantFormat, QuantType, quantize_static
+
+    model = onnx.load(str(fp32_path))
+    stage = [n.name for n in model.graph.node if n.name.startswith(STAGE_PREFIX)]
+    with _quiet_root_logger():
+        quantize_static(str(fp32_path), str(int8_path), _reader(model.graph.input[0].name, layout, frames),
+                        quant_format=QuantFormat.QDQ, activation_type=QuantType.QUInt8,
+                        weight_type=QuantType.QInt8, per_channel=True, nodes_to_exclude=stage,
+                        calibrate_method=CalibrationMethod.MinMax)
+    return {"scheme": "QDQ u8s8 (activations QUInt8, weights QInt8 per channel)", "calibration": "MinMax",
+            "calibration_frames": len(frames), "float_nodes": "input stage"}
+
+
+def direction_accuracy(path, drive_paths, threads: int = 1) -> dict:
+    """Complete-affordance scores of an ONNX file over the drives (all frames)."""
+    from runtime.decode import decode
+    from runtime.drivelog import read_drive
+    from train.evaluate import OnnxPredictor
+    from train.metrics import CompleteAffordanceScore
+
+    predictor = OnnxPredictor(str(path), threads)
+    score = CompleteAffordanceScore(predictor.classes, predictor.stride)
+    for p in drive_paths:
+        drive = read_drive(p)
+        if drive.truth is None:
+            raise TraceNetError(f"{p}: no truth.jsonl to measure the int8 accuracy on")
+        for i in range(len(drive)):
+            att, dist, _, layout = predictor(drive.image(i))
+            score.add(drive.truth[i], decode(att, dist, layout))
+    return score.table()
+
+
+def ms_per_frame(path, layout, hw, threads: int = 1, repeats: int = 15) -> float:
+    """Median ONNX Runtime milliseconds per frame at hw."""
+    sess = session(path, threads)
+    x = {sess.get_inputs()[0].name: feed(layout, np.zeros((*hw, 3), np.uint8))}
+    names = [layout.attention.output, layout.distance.output]
+    sess.run(names, x)
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        sess.run(names, x)
+        times.append(time.perf_counter() - t0)
+    return 1e3 * float(np.median(times))
+
+
+def gate(fp32: dict, int8: dict, max_drop: float, where: str) -> float:
+    """Points of direction-level accuracy lost; QuantizationRefused past max_drop."""
+    a, b = 100 * fp32["direction_accuracy"], 100 * int8["direction_accuracy"]
+    drop = a - b
+    if not np.isfinite(drop) or drop > max_drop:
+        raise QuantizationRefused(f"int8 refused: direction-level accuracy on {where} drops {drop:.2f} points "
+                                  f"(fp32 {a:.1f} % -> int8 {b:.1f} %, limit {max_drop:g}); "
+                                  "export fp32 instead or calibrate on frames more like the evaluation drive")
+    return drop

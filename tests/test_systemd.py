@@ -1,0 +1,244 @@
+"""systemd: the units (systemd-analyze verify / security), install-service, and the notify and
+watchdog protocol against a real AF_UNIX datagram socket, with the daemon run as systemd runs it."""
+import os
+import re
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+from configparser import ConfigParser
+from pathlib import Path
+
+import pytest
+
+from runtime.sdnotify import Notifier
+from tests.model_factory import save_model, write_painted_drive
+
+REPO = Path(__file__).resolve().parents[1]
+UNITS = REPO / "systemd"
+needs_systemd = pytest.mark.skipif(shutil.which("systemd-analyze") is None,
+                                   reason="systemd-analyze is not installed on this machine")
+
+
+# --- the notify protocol ------------------------------------------------------------------
+def _bind(addr):
+    s = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    s.bind(addr)
+    s.settimeout(0.01)
+    return s
+
+
+def _drain(sock, until=None, timeout=0.0):
+    """Datagrams received (with times) until `until(messages)` holds or timeout passes."""
+    out, end = [], time.monotonic() + timeout
+    while True:
+        try:
+            data = sock.recv(4096)
+            out.append((time.monotonic(), data.decode()))
+            if until is not None and until([m for _, m in out]):
+                return out
+        except (socket.timeout, BlockingIOError):
+            if time.monotonic() >= end:
+                return out
+
+
+@pytest.mark.parametrize("abstract", [False, True])
+def test_notifier_sends_datagrams(tmp_path, abstract):
+    name = f"@tracenet-test-{os.getpid()}" if abstract else str(tmp_path / "notify")
+    sock = _bind("\0" + name[1:] if abstract else name)
+    n = Notifier(env={"NOTIFY_SOCKET": name, "WATCHDOG_USEC": "2000000"})
+    assert n.enabled and n.watchdog_s == 2.0
+    assert n.ready("running, 25 fps") and n.status("degraded, 3 fps")
+    assert n.watchdog(100.0) and not n.watchdog(100.1)  # at most 4 per watchdog interval
+    assert n.watchdog(100.6) and n.stopping()
+    msgs = [m for _, m in _drain(sock, timeout=0.2)]
+    assert msgs == ["READY=1\nSTATUS=running, 25 fps", "STATUS=degraded, 3 fps", "WATCHDOG=1", "WATCHDOG=1",
+                    "STOPPING=1"]
+    n.close()
+    sock.close()
+
+
+def test_notifier_outside_systemd_and_for_another_pid(tmp_path):
+    assert not Notifier(env={}).enabled and not Notifier(env={}).ready()
+    n = Notifier(env={"NOTIFY_SOCKET": str(tmp_path / "x"), "WATCHDOG_USEC": "1000000", "WATCHDOG_PID": "1"})
+    assert n.watchdog_s is None  # the watchdog is meant for PID 1's child, not us
+    assert not n.ready() and n.errors == 1  # no listener: counted, never raised
+
+
+def _config(tmp_path, source, **extra):
+    model = save_model(tmp_path / "m.onnx", height=256, width=384)
+    lines = [f'[model]\npath = "{model}"\nwarmup_runs = 1\n',
+             f'[camera]\nsource = "{source}"\nloop = true\nretry_initial_s = 0.05\nretry_max_s = 0.2\n',
+             f'[can]\ninterface = "virtual"\nchannel = "notify-{os.getpid()}"\n',
+             f'[debug]\ncandump_log = "{tmp_path / "can.log"}"\nframe_log = "{tmp_path / "frames.jsonl"}"\n']
+    cfg = tmp_path / "runtime.toml"
+    cfg.write_text("".join(lines))
+    return cfg
+
+
+def _start(cfg, notify_addr, tmp_path):
+    env = {**os.environ, "NOTIFY_SOCKET": notify_addr, "WATCHDOG_USEC": "400000"}
+    return subprocess.Popen([sys.executable, "-m", "tracenet.cli", "run", "--config", str(cfg)], cwd=REPO, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def _last_turn_command(log):
+    import can
+
+    from firmware_bridge.frames import TurnCommand, parse
+
+    cmds = [f for f in map(parse, can.CanutilsLogReader(str(log))) if isinstance(f, TurnCommand)]
+    return cmds[-1]
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_daemon_notify_watchdog_and_signal_stop(tmp_path, sig):
+    import json
+
+    source = write_painted_drive(tmp_path / "camera", [{"straight": (192, 48)}] * 25, width=384, height=256)
+    cfg = _config(tmp_path, source)
+    sock = _bind(str(tmp_path / "notify"))
+    proc = _start(cfg, str(tmp_path / "notify"), tmp_path)
+    try:
+        got = _drain(sock, until=lambda ms: any("READY=1" in m for m in ms), timeout=30)
+        t_ready = next(t for t, m in got if "READY=1" in m)
+        assert not any("WATCHDOG=1" in m for t, m in got if t < t_ready)
+        running = _drain(sock, until=lambda ms: any(m.startswith("STATUS=running") for m in ms), timeout=2.5)
+        running += _drain(sock, timeout=0.3)
+        watchdogs = [t for t, m in running if m == "WATCHDOG=1"]
+        span = running[-1][0] - t_ready
+        assert len(watchdogs) >= span / 0.1 - 3  # WATCHDOG_USEC=400 ms: every 100 ms while frames flow
+        status = [m for _, m in running if m.startswith("STATUS=running")]
+        assert status and re.search(r"running, \d+\.\d fps", status[-1])
+        # unplug the camera: the watchdog is no longer petted
+        shutil.move(source, tmp_path / "away")
+        time.sleep(0.15)
+        lost = _drain(sock, until=lambda ms: any(m.startswith("STATUS=") and "camera_lost" in m for m in ms),
+                      timeout=2.5)
+        assert not any(m == "WATCHDOG=1" for _, m in lost)
+        assert any("fault" in m and "camera_lost" in m for _, m in lost if m.startswith("STATUS="))
+        shutil.move(tmp_path / "away", source)
+        back = _drain(sock, until=lambda ms: "WATCHDOG=1" in ms, timeout=3)
+        assert any(m == "WATCHDOG=1" for _, m in back)
+        t0 = time.monotonic()
+        proc.send_signal(sig)
+        rc = proc.wait(5)
+        elapsed = time.monotonic() - t0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        out, err = proc.communicate()
+        sock.close()
+    assert rc == 0, err
+    assert elapsed < 1.0, f"took {elapsed:.2f} s to exit"
+    # READY=1 came only after the first frame was processed (one CLOCK_MONOTONIC for both processes)
+    first = json.loads((tmp_path / "frames.jsonl").read_text().splitlines()[0])
+    assert first["sent"] <= t_ready
+    assert _last_turn_command(tmp_path / "can.log").direction == "stop"
+    assert f"stopped ({signal.Signals(sig).name})" in err
+
+
+# --- the units ----------------------------------------------------------------------------
+def _install(tmp_path, *extra):
+    root = tmp_path / "root"
+    r = subprocess.run([sys.executable, "-m", "tracenet.cli", "install-service", "--root", str(root),
+                        "--venv", sys.prefix, "--vcan", *extra], cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    return root
+
+
+def test_install_service_lays_out_everything(tmp_path):
+    model = save_model(tmp_path / "m.onnx", height=256, width=384)
+    root = _install(tmp_path, "--model", str(model))
+    for rel in ("etc/tracenet/runtime.toml", "etc/systemd/system/tracenet-runtime.service",
+                "etc/systemd/network/80-can0.network", "etc/systemd/network/80-vcan0.netdev",
+                "usr/lib/sysusers.d/tracenet.conf", "var/lib/tracenet/model.onnx", "opt/tracenet/venv/bin/python"):
+        assert (root / rel).exists(), rel
+    from runtime.config import load_config
+    from runtime.inference import sha256_file
+
+    cfg = load_config(root / "etc/tracenet/runtime.toml")
+    assert cfg.model.sha256 == sha256_file(model) and cfg.model.path == "/var/lib/tracenet/model.onnx"
+    # a second run keeps the edited config
+    (root / "etc/tracenet/runtime.toml").write_text("[filter]\nk = 2\n")
+    _install(tmp_path)
+    assert (root / "etc/tracenet/runtime.toml").read_text() == "[filter]\nk = 2\n"
+    unit = (root / "etc/systemd/system/tracenet-runtime.service").read_text()
+    assert unit == (UNITS / "tracenet-runtime.service").read_text()  # default prefix: the file as is
+    assert "u tracenet" in (root / "usr/lib/sysusers.d/tracenet.conf").read_text()
+
+
+def test_install_service_refuses_a_bad_model(tmp_path):
+    bad = tmp_path / "bad.onnx"
+    bad.write_bytes(b"nope")
+    r = subprocess.run([sys.executable, "-m", "tracenet.cli", "install-service", "--root", str(tmp_path / "r"),
+                        "--venv", sys.prefix, "--model", str(bad)], cwd=REPO, capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 1 and r.stderr.startswith("error: ") and "not a loadable ONNX model" in r.stderr
+
+
+@needs_systemd
+def test_systemd_analyze_verify_prints_nothing(tmp_path):
+    root = _install(tmp_path)
+    # verify checks that ExecStart's program exists: point the installed unit at the staging root
+    text = (root / "etc/systemd/system/tracenet-runtime.service").read_text()
+    text = text.replace("/opt/tracenet", str(root / "opt/tracenet")).replace("/etc/tracenet", str(root / "etc/tracenet"))
+    unit = tmp_path / "verify" / "tracenet-runtime.service"
+    unit.parent.mkdir()
+    unit.write_text(text)
+    r = subprocess.run(["systemd-analyze", "verify", "--man=no", str(unit)], capture_output=True, text=True,
+                       timeout=60)
+    assert r.returncode == 0 and r.stdout.strip() == "" and r.stderr.strip() == "", r.stdout + r.stderr
+
+
+@needs_systemd
+def test_systemd_analyze_verify_catches_a_warning(tmp_path):
+    # the check above must be able to fail: an unknown key only warns, with exit status 0
+    unit = tmp_path / "bad.service"
+    unit.write_text("[Service]\nExecStart=/bin/true\nProtectSytem=strict\n")
+    r = subprocess.run(["systemd-analyze", "verify", "--man=no", str(unit)], capture_output=True, text=True,
+                       timeout=60)
+    assert "ProtectSytem" in r.stdout + r.stderr
+
+
+@needs_systemd
+def test_security_exposure_at_most_3():
+    r = subprocess.run(["systemd-analyze", "security", "--offline=true", str(UNITS / "tracenet-runtime.service")],
+                       capture_output=True, text=True, timeout=60)
+    m = re.search(r"Overall exposure level for tracenet-runtime\.service: (\d+\.\d+)", r.stdout)
+    assert m, r.stdout + r.stderr
+    assert float(m.group(1)) <= 3.0
+
+
+def test_service_keeps_camera_and_can_reachable():
+    cp = ConfigParser(strict=False, interpolation=None)
+    cp.optionxform = str
+    cp.read(UNITS / "tracenet-runtime.service")
+    s = cp["Service"]
+    assert s["Type"] == "notify" and s["Restart"] == "on-failure" and "WatchdogSec" in s
+    assert s["WatchdogSignal"] == "SIGTERM"  # so the watchdog kill still ends with a stop command
+    assert s["User"] != "root" and "video" in s["SupplementaryGroups"].split()
+    assert s["ProtectSystem"] == "strict"
+    assert set(s["RestrictAddressFamilies"].split()) == {"AF_UNIX", "AF_CAN"}
+    assert "char-video4linux" in s["DeviceAllow"]
+    assert "PrivateDevices" not in s and "PrivateNetwork" not in s
+    assert "StartLimitBurst" in cp["Unit"] and "StartLimitIntervalSec" in cp["Unit"]
+
+
+def test_network_files():
+    def read(name):
+        cp = ConfigParser(strict=True, interpolation=None)
+        cp.optionxform = str
+        cp.read(UNITS / name)
+        return cp
+
+    can0 = read("80-can0.network")
+    assert can0["Match"]["Name"] == "can0" and can0["CAN"]["BitRate"] == "500000"
+    from firmware_bridge.protocol import database
+
+    assert int(can0["CAN"]["BitRate"]) == database().dbc.attributes["Baudrate"].value  # the DBC's bitrate
+    vcan = read("80-vcan0.netdev")
+    assert vcan["NetDev"]["Name"] == "vcan0" and vcan["NetDev"]["Kind"] == "vcan"
+    assert read("80-vcan0.network")["Match"]["Name"] == "vcan0"
