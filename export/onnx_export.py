@@ -14,6 +14,7 @@ Order of work (each step raises TraceNetError with one line on failure):
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import tempfile
 from pathlib import Path
@@ -61,8 +62,8 @@ def export_checkpoint(checkpoint, out, input_hw=(314, 628), nhwc_uint8: bool = T
     if out.is_dir():
         raise TraceNetError(f"{out}: is a folder; give the model file's name, e.g. {out / 'model.onnx'}")
     color = color or ("BGR" if nhwc_uint8 else "RGB")
-    if int8 and not calib:
-        raise TraceNetError("--int8 needs calibration drives: --calib DRIVE...")
+    if int8:
+        eval_drives = _evaluation_drives(calib, eval_drives, log)
     temps = [_temp_next_to(out, "fp32")]
     try:
         from train.checkpoint import load_checkpoint
@@ -83,7 +84,7 @@ def export_checkpoint(checkpoint, out, input_hw=(314, 628), nhwc_uint8: bool = T
         final = temps[0]
         if int8:
             temps.append(_temp_next_to(out, "int8"))
-            report["int8"] = _int8(temps[0], temps[1], layout, grid_note, model, cfg, input_hw, calib,
+            report["int8"] = _int8(temps[0], temps[1], layout, grid_note, model, input_hw, calib,
                                    eval_drives, calib_frames, max_drop, log)
             final = temps[1]
         os.replace(final, out)
@@ -94,6 +95,26 @@ def export_checkpoint(checkpoint, out, input_hw=(314, 628), nhwc_uint8: bool = T
     finally:
         for t in temps:
             t.unlink(missing_ok=True)
+
+
+def _evaluation_drives(calib, eval_drives, log) -> list:
+    """Checked before any work: calibration drives given, evaluation drives with truth."""
+    from runtime.drivelog import read_drive
+
+    if not calib:
+        raise TraceNetError("--int8 needs calibration drives: --calib DRIVE...")
+    for p in calib:
+        read_drive(p)
+    for p in eval_drives:
+        if read_drive(p).truth is None:
+            raise TraceNetError(f"{p}: no truth.jsonl to measure the int8 accuracy on (--eval-drive)")
+    if eval_drives:
+        return list(eval_drives)
+    with_truth = [p for p in calib if read_drive(p).truth is not None]
+    if not with_truth:
+        raise TraceNetError("--int8 needs an evaluation drive with truth.jsonl: --eval-drive DRIVE")
+    log("int8: no --eval-drive; measuring the accuracy change on the calibration drives (optimistic)")
+    return with_truth
 
 
 def _doc(cfg, input_hw) -> str:
@@ -115,17 +136,10 @@ def _check_fp32(path, layout, model, input_hw, log) -> dict:
     return {"torch_max_diff": diffs, "sliding_window": sliding}
 
 
-def _int8(fp32_path, int8_path, layout, grid_note, model, cfg, input_hw, calib, eval_drives, n_frames,
+def _int8(fp32_path, int8_path, layout, grid_note, model, input_hw, calib, eval_drives, n_frames,
           max_drop, log) -> dict:
     import onnx
 
-    from runtime.drivelog import read_drive
-
-    if not eval_drives:
-        eval_drives = [p for p in calib if read_drive(p).truth is not None]
-        if not eval_drives:
-            raise TraceNetError("--int8 needs an evaluation drive with truth.jsonl: --eval-drive DRIVE")
-        log("int8: no --eval-drive; measuring the accuracy change on the calibration drives (optimistic)")
     frames = quantize.calibration_frames(calib, n_frames, input_hw)
     log(f"int8: calibrating on {len(frames)} frames from {len(calib)} drive(s)")
     info = quantize.quantize(fp32_path, int8_path, layout, frames)
@@ -140,21 +154,25 @@ def _int8(fp32_path, int8_path, layout, grid_note, model, cfg, input_hw, calib, 
     stamp({"calibration_drives": [Path(p).name for p in calib]})
     sess = verify.session(int8_path)
     verify.check_outputs_sane(sess, layout, model, [(224, 224), tuple(input_hw), verify.ODD_SIZE])
-    sliding = verify.check_sliding_window(sess, layout, model, input_hw, verify.receptive_margin(model), atol=1e-3)
+    sliding = verify.check_sliding_window(sess, layout, model, input_hw, verify.receptive_margin(model))
+    log("int8: outputs finite with the right shapes at 224x224, "
+        f"{input_hw[0]}x{input_hw[1]}, {verify.ODD_SIZE[0]}x{verify.ODD_SIZE[1]}; sliding window max |diff| "
+        + ", ".join(f"{f['max_diff']:.1e}" for f in sliding["frames"]))
     where = ", ".join(Path(p).name for p in eval_drives)
     acc32 = quantize.direction_accuracy(fp32_path, eval_drives)
     acc8 = quantize.direction_accuracy(int8_path, eval_drives)
-    ms32 = quantize.ms_per_frame(fp32_path, layout, input_hw)
-    ms8 = quantize.ms_per_frame(int8_path, layout, input_hw)
+    ms32, ms8 = quantize.ms_per_frame([fp32_path, int8_path], layout, input_hw)
     result = {"fp32_direction_accuracy": acc32["direction_accuracy"], "int8_direction_accuracy": acc8["direction_accuracy"],
               "fp32_image_accuracy": acc32["image_accuracy"], "int8_image_accuracy": acc8["image_accuracy"],
               "fp32_distance_l1_m": acc32["distance_l1_m"], "int8_distance_l1_m": acc8["distance_l1_m"],
               "eval_frames": acc32["frames"], "eval_drives": [Path(p).name for p in eval_drives],
               "fp32_ms": ms32, "int8_ms": ms8, "speedup": ms32 / ms8, "sliding_window": sliding}
-    log(f"int8: direction accuracy {100 * acc32['direction_accuracy']:.1f} % -> {100 * acc8['direction_accuracy']:.1f} % "
-        f"on {where} ({acc32['frames']} frames); {ms32:.1f} -> {ms8:.1f} ms per {input_hw[1]}x{input_hw[0]} frame "
+    a32, a8 = 100 * acc32["direction_accuracy"], 100 * acc8["direction_accuracy"]
+    log(f"int8: direction accuracy {a32:.1f} % -> {a8:.1f} % ({a8 - a32:+.1f} points) on {where} "
+        f"({acc32['frames']} frames); {ms32:.1f} -> {ms8:.1f} ms per {input_hw[1]}x{input_hw[0]} frame "
         f"on 1 thread ({ms32 / ms8:.2f}x)")
     result["accuracy_drop_points"] = quantize.gate(acc32, acc8, max_drop, where)
     stamp({"calibration_drives": [Path(p).name for p in calib],
-           "eval": {k: v for k, v in result.items() if k != "sliding_window"}})
+           "eval": {k: (None if isinstance(v, float) and not math.isfinite(v) else v)  # strict JSON
+                    for k, v in result.items() if k != "sliding_window"}})
     return result

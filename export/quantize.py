@@ -114,18 +114,20 @@ def direction_accuracy(path, drive_paths, threads: int = 1) -> dict:
     return score.table()
 
 
-def ms_per_frame(path, layout, hw, threads: int = 1, repeats: int = 15) -> float:
-    """Median ONNX Runtime milliseconds per frame at hw."""
-    sess = session(path, threads)
-    x = {sess.get_inputs()[0].name: feed(layout, np.zeros((*hw, 3), np.uint8))}
+def ms_per_frame(paths, layout, hw, threads: int = 1, repeats: int = 15) -> list:
+    """Median ONNX Runtime milliseconds per frame at hw for each file, the files alternating
+    frame by frame so that load from other processes falls on all of them alike."""
+    sessions = [session(p, threads) for p in paths]
+    frame = feed(layout, np.zeros((*hw, 3), np.uint8))
     names = [layout.attention.output, layout.distance.output]
-    sess.run(names, x)
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        sess.run(names, x)
-        times.append(time.perf_counter() - t0)
-    return 1e3 * float(np.median(times))
+    times = [[] for _ in sessions]
+    for k in range(repeats + 1):
+        for sess, ts in zip(sessions, times):
+            t0 = time.perf_counter()
+            sess.run(names, {sess.get_inputs()[0].name: frame})
+            if k:  # the first run of each is the warm-up
+                ts.append(time.perf_counter() - t0)
+    return [1e3 * float(np.median(ts)) for ts in times]
 
 
 def gate(fp32: dict, int8: dict, max_drop: float, where: str) -> float:

@@ -54,7 +54,8 @@ class CanLink:
         self._stop = threading.Event()
         self.consecutive_failures = 0
         self.last_failure_time = None
-        self.counts = {"sent": 0, "failed": 0, "retried": 0, "reopens": 0, "open_failures": 0, "received": 0}
+        self.counts = {"sent": 0, "failed": 0, "retried": 0, "reopens": 0, "open_failures": 0, "received": 0,
+                       "error_frames": 0}
         self.last_error = ""
         self._next_open = 0.0
         self._backoff = 0.1
@@ -193,6 +194,9 @@ class CanLink:
             if msg is None:
                 continue
             self.counts["received"] += 1
+            if msg.is_error_frame:  # the controller reports bus errors: raise can_error as a send failure would
+                self.counts["error_frames"] += 1
+                self.last_failure_time = self.clock()
             self._record(msg, rx=True)
             result = self.rx.feed(msg)
             if result.ok and result.name == "NavigatorIntent":

@@ -85,7 +85,7 @@ class HeartbeatConfig:
 @dataclass(frozen=True)
 class DeadlineConfig:
     stale_frame_ms: float = 100.0  # a frame older than this when processing starts is not used (stop)
-    fault_hold_s: float = 1.0  # a fault bit stays set this long after its last occurrence
+    fault_hold_s: float = 1.0  # a fault bit (and a model fault state) stays set this long after it happened
     model_errors_to_fault: int = 3  # consecutive inference errors before the state is "fault"
 
 
@@ -198,7 +198,8 @@ def _check(cfg: RuntimeConfig) -> None:
     need(cfg.can.default_intent in INTENTS, "can.default_intent", f"must be one of {', '.join(INTENTS)}")
     need(0 < cfg.heartbeat.rate_hz <= 100, "heartbeat.rate_hz", "must be in (0, 100]")
     need(cfg.deadline.stale_frame_ms > 0, "deadline.stale_frame_ms", "must be > 0")
-    need(cfg.deadline.fault_hold_s >= 0, "deadline.fault_hold_s", "must be >= 0")
+    need(cfg.deadline.fault_hold_s >= 1.0 / cfg.heartbeat.rate_hz, "deadline.fault_hold_s",
+         f"must be >= one heartbeat period ({1.0 / cfg.heartbeat.rate_hz:g} s), or a heartbeat could miss a fault")
     need(cfg.deadline.model_errors_to_fault >= 1, "deadline.model_errors_to_fault", "must be >= 1")
     need(cfg.debug.snapshot_every_s > 0, "debug.snapshot_every_s", "must be > 0")
     need(cfg.debug.snapshot_keep >= 1, "debug.snapshot_keep", "must be >= 1")

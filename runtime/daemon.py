@@ -20,10 +20,13 @@ after frames processed on time; STATUS= with state and fps once a second.
 from __future__ import annotations
 
 import json
+import math
 import signal
 import sys
 import threading
 import time
+
+from firmware_bridge.protocol import FAULTS
 
 from .capture import Capture
 from .command import Command, select_command, stop_command
@@ -48,12 +51,13 @@ class Daemon:
         self.period = 1.0 / cfg.camera.fps
         self.stale_s = cfg.deadline.stale_frame_ms / 1000.0
         self.counts = {"processed": 0, "stale": 0, "model_errors": 0, "prep_errors": 0, "fault_stops": 0,
-                       "overruns": 0, "deadline_misses": 0}
+                       "overruns": 0, "deadline_misses": 0, "loop_errors": 0}
         self.latency = LatencyHistogram()  # capture -> turn command on the bus
         self.compute = LatencyHistogram()  # preprocess + inference + decode
         self.rate = RateMeter()
         self._last_fault = {}  # fault name -> last time it happened
         self.consecutive_model_errors = 0
+        self._model_fault_time = None  # when the model last failed model_errors_to_fault times in a row
         self.last_processed_time = None
         self.ready_sent = False
         self.last_command: Command | None = None
@@ -71,16 +75,17 @@ class Daemon:
         hold = self.cfg.deadline.fault_hold_s
         faults = [f for f, t in self._last_fault.items() if now - t <= hold]
         cap = self.capture
-        lost = cap is not None and (cap.state in ("lost", "opening") or (
-            cap.last_good_time is not None and now - cap.last_good_time > self.cfg.camera.lost_after_ms / 1000))
+        # "opening" is a fault once the first try failed (camera absent at start), not before
+        lost = cap is not None and (cap.state == "lost" or (cap.state == "opening" and cap.counts["open_failures"])
+                                    or (cap.last_good_time is not None
+                                        and now - cap.last_good_time > self.cfg.camera.lost_after_ms / 1000))
         if lost and "camera_lost" not in faults:
             faults.append("camera_lost")
         if self.link is not None and self.link.error_active(now, hold) and "can_error" not in faults:
             faults.append("can_error")
-        from firmware_bridge.protocol import FAULTS
-
         faults = [f for f in FAULTS if f in faults]
-        if lost or self.consecutive_model_errors >= self.cfg.deadline.model_errors_to_fault:
+        model_fault = self._model_fault_time is not None and now - self._model_fault_time <= hold
+        if lost or model_fault:
             state = "fault"
         elif self.last_processed_time is None:
             state = "starting"
@@ -132,10 +137,14 @@ class Daemon:
             return
         try:
             affs = self.model.infer(image)
+            if not all(math.isfinite(a.probability) and math.isfinite(a.distance_m) for a in affs):
+                raise ValueError("the model's outputs are not finite (NaN or infinity)")
         except Exception as e:  # noqa: BLE001 - ONNX Runtime or decode failing on one frame
             self.counts["model_errors"] += 1
             self.consecutive_model_errors += 1
             self.fault("model_error", now)
+            if self.consecutive_model_errors >= self.cfg.deadline.model_errors_to_fault:
+                self._model_fault_time = now  # held for fault_hold_s, so the heartbeat cannot miss it
             self._send_stop("model error", now)
             if self.consecutive_model_errors in (1, self.cfg.deadline.model_errors_to_fault):
                 self.log(f"inference failed ({self.consecutive_model_errors} in a row): "
@@ -209,6 +218,8 @@ class Daemon:
                         self.counts["deadline_misses"] += 1
                         if cap.state == "ok" and self.last_processed_time is not None:
                             self.fault("stale_frame", now)
+                        elif cap.state == "lost":
+                            self.fault("camera_lost", now)  # held, so a short outage still shows
                         self._send_stop("camera lost" if cap.state != "ok" else "no fresh frame", now)
                         last_stop = now
                     wait_s = self.period
@@ -223,7 +234,14 @@ class Daemon:
                 last_stop = now
                 wait_s = self.period
                 continue
-            self._process(frame, now)
+            try:
+                self._process(frame, now)
+            except Exception as e:  # noqa: BLE001 - a bug on one frame: cover it with a stop, keep going
+                self.counts["loop_errors"] += 1
+                self.fault("model_error", now)
+                self._send_stop("internal error", now)
+                if self.counts["loop_errors"] <= 3:
+                    self.log(f"frame {frame.seq}: {type(e).__name__}: {e}")
             wait_s = max(0.001, frame.capture_time + self.stale_s - self.clock())
 
     # --- life -----------------------------------------------------------------------------
@@ -244,7 +262,7 @@ class Daemon:
                                       None if m.threshold < 0 else m.threshold, m.warmup_runs)
         except Exception:
             self.fault("model_error", self.clock())
-            self.consecutive_model_errors = cfg.deadline.model_errors_to_fault  # heartbeat says fault
+            self._model_fault_time = float("inf")  # the heartbeat says fault until the process ends
             raise
         layout = self.model.layout
         self.log(f"model {m.path}: {self.model.width}x{self.model.height} {layout.input.layout}, "

@@ -17,7 +17,8 @@ class Notifier:
         self.address = None
         if address:
             self.address = "\0" + address[1:] if address.startswith("@") else address
-        self.sock = None
+        # one socket for the frame loop and the heartbeat thread (sendto is thread-safe)
+        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM | socket.SOCK_CLOEXEC) if self.address else None
         self.errors = 0
         # $WATCHDOG_USEC (and $WATCHDOG_PID, when set, naming this process) enable the watchdog
         usec, pid = env.get("WATCHDOG_USEC"), env.get("WATCHDOG_PID")
@@ -31,11 +32,9 @@ class Notifier:
 
     def notify(self, text: str) -> bool:
         """Send one message (e.g. "READY=1\nSTATUS=running"); False if it could not be sent."""
-        if self.address is None:
+        if self.sock is None:
             return False
         try:
-            if self.sock is None:
-                self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM | socket.SOCK_CLOEXEC)
             self.sock.sendto(text.encode(), self.address)
             return True
         except OSError:

@@ -8,22 +8,19 @@ import threading
 import time
 from pathlib import Path
 
-COLOURS = {"straight": (0, 200, 0), "left": (255, 160, 0), "right": (0, 140, 255)}  # BGR
-
 
 def draw(image, affordances, command):
-    """A copy of image with each direction's attention centre, probability, distance and the command."""
+    """A copy of image with the existing directions drawn (runtime.overlay, the project's one way of
+    drawing affordances) and the command sent for this frame."""
     import cv2
 
-    out = image.copy()
-    for a in affordances:
-        colour = COLOURS.get(a.direction, (255, 255, 255))
-        centre = (int(round(a.u)), int(round(a.v)))
-        cv2.circle(out, centre, 9 if a.exists else 5, colour, 2 if a.exists else 1)
-        cv2.putText(out, f"{a.direction} {a.probability:.2f} {a.distance_m:.1f}m", (centre[0] + 10, centre[1]),
-                    cv2.FONT_HERSHEY_SIMPLEX, 0.4, colour, 1, cv2.LINE_AA)
-    cv2.putText(out, f"command: {command.direction} {command.reason}", (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.5,
-                (255, 255, 255), 1, cv2.LINE_AA)
+    from .overlay import draw_affordances
+
+    items = [{"direction": a.direction, "u": a.u, "v": a.v, "distance_m": a.distance_m}
+             for a in affordances if a.exists]
+    out = draw_affordances(image.copy(), items, "prediction")
+    cv2.putText(out, f"command: {command.direction} {command.reason}".strip(), (6, 34), cv2.FONT_HERSHEY_SIMPLEX,
+                0.45, (255, 255, 255), 1, cv2.LINE_AA)
     return out
 
 

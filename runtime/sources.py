@@ -240,6 +240,8 @@ class V4L2Source:
         if not self.cap.isOpened():
             raise CameraLost(f"{device}: cannot open the camera (busy, or not a capture device?)")
         self.cap.set(cv2.CAP_PROP_BUFFERSIZE, 1)
+        # a camera that stops without an error must not block a read for OpenCV's default 10 s
+        self.cap.set(cv2.CAP_PROP_READ_TIMEOUT_MSEC, 1000)
         self.cap.set(cv2.CAP_PROP_FPS, fps)
         if width and height:
             self.cap.set(cv2.CAP_PROP_FRAME_WIDTH, width)

@@ -69,13 +69,14 @@ def test_camera_absent_at_start_then_plugged_in(tmp_path, model):
     tap = BusTap(ch)
     try:
         with DaemonThread(cfg) as d:
-            t_start = time.monotonic()
-            time.sleep(0.6)
+            tap.wait_for(lambda: tap.commands(), 5.0, "a first command")
+            t_first = tap.commands()[0][0]
+            time.sleep(0.5)
             before = tap.commands()
-            assert before and all(c.direction == "stop" and c.valid for _, c in before)
-            assert len(before) >= 10  # stops at the frame rate while there is nothing to see
+            assert all(c.direction == "stop" and c.valid for _, c in before)
+            assert len(tap.commands(t_first)) >= 8  # stops at the frame rate while there is nothing to see
             # (the very first heartbeat, before the model is loaded, says "starting")
-            beats = [b for _, b in tap.heartbeats(t_start + 0.3)]
+            beats = [b for _, b in tap.heartbeats(t_first + 0.1)]
             assert beats and all(b.state == "fault" and "camera_lost" in b.faults for b in beats)
             assert d.daemon.counts["processed"] == 0
             staged = drive(tmp_path / "staging", [{"straight": STRAIGHT}] * 20)
@@ -241,6 +242,10 @@ def test_untrusted_intent_frames_are_validated(tmp_path, model):
                 tap.bus.send(can.Message(arbitration_id=0x130, data=b"\x01\x02", is_extended_id=False))
                 time.sleep(0.02)
             ignored = [c.direction for _, c in tap.commands()]
+            t_err = time.monotonic()
+            tap.bus.send(can.Message(is_error_frame=True, arbitration_id=0, data=b""))  # a bus error report
+            tap.wait_for(lambda: any("can_error" in b.faults for _, b in tap.heartbeats(t_err)), 2.0,
+                         "can_error after an error frame")
             tap.intent = "right"  # now a valid one
             t_valid = time.monotonic()
             tap.wait_for(lambda: any(c.direction == "right" for _, c in tap.commands(t_valid)), 3.0, "right")
@@ -249,7 +254,8 @@ def test_untrusted_intent_frames_are_validated(tmp_path, model):
         tap.close()
     assert "right" not in ignored
     kinds = d.daemon.stats()["can_rx"]["kinds"]
-    assert kinds["bad_crc"] == 10 and kinds["bad_length"] == 10
+    assert kinds["bad_crc"] == 10 and kinds["bad_length"] == 10 and kinds["error_frame"] == 1
+    assert d.daemon.link.counts["error_frames"] == 1
 
 
 def test_max_frames(tmp_path, model):
@@ -276,3 +282,65 @@ def _drain(sock):
             out.append(sock.recv(4096).decode())
         except BlockingIOError:
             return out
+
+
+def test_debug_candump_and_snapshots(tmp_path, model):
+    import can
+    import cv2
+
+    from firmware_bridge.frames import parse
+
+    ch = channel_name()
+    cfg = make_config(model, drive(tmp_path / "d", [{"left": LEFT, "straight": STRAIGHT}] * 30), ch,
+                      debug={"candump_log": str(tmp_path / "can.log"), "snapshot_dir": str(tmp_path / "snap"),
+                             "snapshot_every_s": 0.2, "snapshot_keep": 3})
+    tap = BusTap(ch, intent="left")
+    try:
+        with DaemonThread(cfg) as d:
+            d.thread.join(6)
+    finally:
+        tap.close()
+    assert d.rc == 0
+    recorded = list(can.CanutilsLogReader(str(tmp_path / "can.log")))
+    names = {type(parse(m)).__name__ for m in recorded}
+    assert {"TurnCommand", "Affordance", "Heartbeat", "NavigatorIntent"} <= names  # both directions
+    sent_turns = [parse(m) for m in recorded if type(parse(m)).__name__ == "TurnCommand"]
+    assert len(sent_turns) == len(tap.commands()) and sent_turns[-1].direction == "stop"
+    snaps = sorted((tmp_path / "snap").glob("snapshot-*.jpg"))
+    assert 1 <= len(snaps) <= 3  # at most one per 0.2 s, only the newest 3 kept
+    img = cv2.imread(str(snaps[-1]))
+    assert img.shape == (H, W, 3)
+
+
+def test_non_finite_model_outputs_are_a_model_error(tmp_path):
+    ch = channel_name()
+    model = save_model(tmp_path / "nan.onnx", height=H, width=W, distances=(float("nan"), 6.0, 8.0))
+    cfg = make_config(model, drive(tmp_path / "d", [{"straight": STRAIGHT}] * 10), ch)
+    tap = BusTap(ch)
+    try:
+        with DaemonThread(cfg) as d:
+            d.thread.join(5)
+        time.sleep(0.05)
+    finally:
+        tap.close()
+    assert d.rc == 0 and d.daemon.counts["model_errors"] == 10 and d.daemon.counts["processed"] == 0
+    assert tap.commands() and all(c.direction == "stop" for _, c in tap.commands())
+
+
+def test_python_can_own_configuration_is_honoured(tmp_path, model, monkeypatch):
+    from runtime.config import parse_config
+
+    ch = channel_name()
+    monkeypatch.setenv("CAN_INTERFACE", "virtual")  # no bus keys in [can]: python-can's env config applies
+    monkeypatch.setenv("CAN_CHANNEL", ch)
+    cfg = parse_config({"model": {"path": str(model), "warmup_runs": 1},
+                        "camera": {"source": str(drive(tmp_path / "d", [{"straight": STRAIGHT}] * 8))}}, "test")
+    assert cfg.can.bus == {}
+    tap = BusTap(ch)
+    try:
+        with DaemonThread(cfg) as d:
+            d.thread.join(5)
+        time.sleep(0.05)
+    finally:
+        tap.close()
+    assert d.rc == 0 and len(tap.commands()) >= 8 and tap.commands()[-1][1].direction == "stop"

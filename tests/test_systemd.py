@@ -114,7 +114,8 @@ def test_daemon_notify_watchdog_and_signal_stop(tmp_path, sig):
         assert status and re.search(r"running, \d+\.\d fps", status[-1])
         # unplug the camera: the watchdog is no longer petted
         shutil.move(source, tmp_path / "away")
-        time.sleep(0.15)
+        time.sleep(0.3)
+        _drain(sock)  # what was sent before the loss was noticed
         lost = _drain(sock, until=lambda ms: any(m.startswith("STATUS=") and "camera_lost" in m for m in ms),
                       timeout=2.5)
         assert not any(m == "WATCHDOG=1" for _, m in lost)

@@ -100,7 +100,29 @@ real_destroy()
     assert r.returncode == 0, r.stderr[-2000:]
     r0 = torch.load(tmp_path / "ddp" / "rank0.pt")
     r1 = torch.load(tmp_path / "ddp" / "rank1.pt")
-    for k in r0:
-        assert torch.allclose(r0[k].float(), r1[k].float(), atol=1e-6), k
+    # Parameters agree (DDP averages the gradients); BatchNorm running statistics are each
+    # replica's own between forwards (DDP broadcasts rank 0's at the start of every forward).
+    params = [k for k in r0 if "running_" not in k and "num_batches" not in k]
+    assert len(params) > 10
+    for k in params:
+        assert torch.allclose(r0[k], r1[k], atol=1e-6), k
     saved = read_payload(tmp_path / "ddp" / "last.pt")["model"]
     assert all(torch.equal(saved[k], r0[k]) for k in saved)
+
+
+def test_frozen_blocks_do_not_change(tmp_path):
+    from train.model.config import TraceNetConfig
+    from train.model.tracenet import build_model
+    from train.trainer import backbone_blocks
+
+    torch.manual_seed(0)
+    init = build_model(TraceNetConfig(**TINY), load_pretrained=False).state_dict()
+    trained = weights(train(cfg(tmp_path, "frozen", epochs=1, freeze_blocks=2), progress=False))
+    model = build_model(TraceNetConfig(**TINY), load_pretrained=False)
+    names = {id(p): n for n, p in model.named_parameters()}
+    names.update({id(b): n for n, b in model.named_buffers()})
+    first = backbone_blocks(model.backbone)
+    frozen = [names[id(t)] for b in first[:2] for t in [*b.parameters(), *b.buffers()]]
+    later = [names[id(p)] for p in first[2].parameters()]
+    assert frozen and all(torch.equal(init[k], trained[k]) for k in frozen)
+    assert any(not torch.equal(init[k], trained[k]) for k in later)

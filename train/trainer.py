@@ -50,6 +50,7 @@ class TrainConfig:
     augment: str = "light"           # train.augment preset: none / light / strong
     val_fraction: float = 0.1        # labelled frames held out (by contiguous blocks) for validation
     threads: int = 0                 # torch intra-op threads (0: leave torch's default)
+    freeze_blocks: int = 0           # backbone blocks (from the input side) kept fixed: cheaper steps
     hold_out: tuple = ()             # drive names whose labels are left out (the familiar test drive)
     model: dict = field(default_factory=dict)  # TraceNetConfig fields
     _stop_after_epochs: int = 0      # tests: stop early as if killed (the schedule stays `epochs` long)
@@ -66,6 +67,24 @@ def _dist_info():
     world = int(os.environ.get("WORLD_SIZE", "1"))
     rank = int(os.environ.get("RANK", "0"))
     return world, rank
+
+
+def backbone_blocks(backbone) -> list:
+    """The backbone's blocks from the input side: its children, Sequential children expanded."""
+    out = []
+    for child in backbone.children():
+        out.extend(child.children() if isinstance(child, torch.nn.Sequential) else [child])
+    return [b for b in out if any(True for _ in b.parameters())]
+
+
+def freeze(model, n_blocks: int) -> list:
+    """Fix the first n_blocks backbone blocks (weights and BatchNorm statistics); returns them.
+    Autograd then stops before them, which saves their whole backward pass."""
+    blocks = backbone_blocks(unwrap(model).backbone)[:max(0, n_blocks)]
+    for b in blocks:
+        b.requires_grad_(False)
+        b.eval()
+    return blocks
 
 
 def lr_at(step, total, cfg: TrainConfig):
@@ -90,7 +109,7 @@ def split_examples(examples, val_fraction, seed):
 
 
 @torch.no_grad()
-def validate(model, store, examples, cfg: TraceNetConfig, max_views=300):
+def validate(model, store, examples, cfg: TraceNetConfig, frozen=(), max_views=300):
     """Top-1 and multi-label accuracy on standard views of held-out labelled frames."""
     from train.dataset import to_tensor
     from train.views import crop, standard_view
@@ -111,6 +130,8 @@ def validate(model, store, examples, cfg: TraceNetConfig, max_views=300):
         p = torch.sigmoid(out["ml"]) >= cfg.threshold
         right_ml += int(p[torch.arange(len(chunk)), cls].sum())  # the assigned class found
     model.train()
+    for b in frozen:
+        b.eval()
     n = max(1, len(exs))
     return {"val_top1": right1 / n, "val_ml_recall": right_ml / n}
 
@@ -186,7 +207,9 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path
     sampler = ViewSampler(store, train_ex, mcfg.view_size, tuple(cfg.views), True, cfg.class_balanced,
                           augmenter, mcfg.mean, mcfg.std)
     loss_fn = TraceNetLoss(cfg.branch_names())
-    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    frozen = freeze(model, cfg.freeze_blocks)
+    opt = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=cfg.lr,
+                            weight_decay=cfg.weight_decay)
     start_epoch = 0
     if payload is not None:
         opt.load_state_dict(payload["optimizer"])
@@ -208,6 +231,8 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path
         atomic_write_text(csv_path, ",".join(fields) + "\n")
     total_steps = cfg.epochs * cfg.steps_per_epoch
     model.train()
+    for b in frozen:
+        b.eval()
     for epoch in range(start_epoch, cfg.epochs):
         t0 = time.time()
         # One generator per (seed, rank, epoch): a resumed run draws exactly the views the
@@ -234,7 +259,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path
                     counts[k] = counts.get(k, 0) + 1
         mean = {k: sums[k] / counts[k] for k in sums}
         if rank == 0:
-            val = validate(unwrap(model), store, val_ex, mcfg) if val_ex else {"val_top1": float("nan"),
+            val = validate(unwrap(model), store, val_ex, mcfg, frozen) if val_ex else {"val_top1": float("nan"),
                                                                               "val_ml_recall": float("nan")}
             row = {"epoch": epoch + 1, "step": (epoch + 1) * cfg.steps_per_epoch, "seconds": round(time.time() - t0, 1),
                    "lr": f"{opt.param_groups[0]['lr']:.2e}", "loss_ml": mean.get("ml", ""),

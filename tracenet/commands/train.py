@@ -23,6 +23,8 @@ def add_arguments(p):
     p.add_argument("--straight-keep", type=float, default=1 / 6, help="fraction of straight frames kept")
     p.add_argument("--no-balance", action="store_true", help="sample frames uniformly, not class-balanced")
     p.add_argument("--threads", type=int, default=0, help="torch threads (default: torch's choice)")
+    p.add_argument("--freeze-blocks", type=int, default=0,
+                   help="keep the first N backbone blocks fixed (pretrained features; cheaper steps)")
     p.add_argument("--hold-out", action="append", default=[], metavar="DRIVE_NAME",
                    help="leave this drive's labels out of training (repeatable)")
     p.add_argument("--resume", action="store_true", help="continue from --out/last.pt")
@@ -46,7 +48,8 @@ def run(args) -> int:
     cfg = TrainConfig(labels=str(labels), out=args.out, epochs=args.epochs, steps_per_epoch=args.steps,
                       batch_size=args.batch, lr=args.lr, seed=args.seed, straight_keep=args.straight_keep,
                       class_balanced=not args.no_balance, views=args.views, branches=args.branches,
-                      augment=args.augment, threads=args.threads, hold_out=tuple(args.hold_out), model=model)
+                      augment=args.augment, threads=args.threads, hold_out=tuple(args.hold_out),
+                      freeze_blocks=args.freeze_blocks, model=model)
     cfg.branch_names()
     last = train(cfg, resume=args.resume, progress=not args.quiet)
     print(f"checkpoint: {last}")

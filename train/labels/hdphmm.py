@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+FINAL='best'
 TINY = 1e-300  # floor for probabilities, so a row of zeros never reaches a division
 
 
@@ -316,7 +317,7 @@ def fit(sequences, config: HMMConfig = HMMConfig(), prior: NIX2Prior | None = No
         ll = gaussian_loglik(y, mu, var)
         fwd, logz = forward(ll, A, pi0, starts)
         logliks[sweep] = logz
-        if sweep >= config.burn_in and logz > best[0]:
+        if sweep >= config.burn_in and (logz > best[0] or FINAL == "last"):
             best = (logz, (mu.copy(), var.copy(), A.copy(), pi0.copy(), beta.copy()), sweep)
         z = backward_sample(fwd, A, starts, rng)
 

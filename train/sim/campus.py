@@ -114,7 +114,18 @@ def write_drive_log(world: World, ground, plan: DrivePlan, out_dir, camera: Came
 
 
 # --- the whole campus -----------------------------------------------------------------
-_JOB: dict = {}   # what forked workers share (built once in the parent)
+_JOB: dict = {}   # what a worker process holds: the world, its ground raster and every run
+
+
+def _init_worker(world, camera, jobs, out, verbose):
+    """Worker start (spawned, not forked: a fork can inherit OpenCV's thread pool mid-lock)."""
+    import cv2
+
+    from .ground import build_ground
+
+    cv2.setNumThreads(1)
+    _JOB.update(world=world, ground=build_ground(world), camera=camera, plans=jobs, out=out,
+                progress=(lambda m: print(m, flush=True)) if verbose else None)
 
 
 def _work(i: int) -> str:
@@ -134,8 +145,8 @@ def plan_campus(seed: int = 0, small: bool = False, demo_drives: int | None = No
     n_demo = demo_drives if demo_drives is not None else (SMALL_DEMO_DRIVES if small else DEFAULT_DEMO_DRIVES)
     if n_demo < 1:
         raise ValueError("--demo-drives must be at least 1")
-    demo_route = RoutePath(world.graph, demo_nodes, *_offsets(world, demo_nodes), name="demo")
-    test_route = RoutePath(world.graph, test_nodes, *_offsets(world, test_nodes), name="test")
+    demo_route = RoutePath(world.graph, demo_nodes, *_offsets(world, demo_nodes, small), name="demo")
+    test_route = RoutePath(world.graph, test_nodes, *_offsets(world, test_nodes, small), name="test")
     rng = np.random.default_rng([seed, 5])
     sun_azim0 = float(rng.uniform(0, 360))
     jobs = []
@@ -157,20 +168,24 @@ def plan_campus(seed: int = 0, small: bool = False, demo_drives: int | None = No
     return world, jobs, {"demo": demo_nodes, "test": test_nodes}
 
 
-def _offsets(world: World, nodes) -> tuple:
+def _offsets(world: World, nodes, small: bool = False) -> tuple:
     """Start a little way along the first edge; stop short of a dead end's kerb."""
     g = world.graph
     first = float(np.linalg.norm(g.pos(nodes[1]) - g.pos(nodes[0])))
     last = float(np.linalg.norm(g.pos(nodes[-1]) - g.pos(nodes[-2])))
-    start = min(0.3 * first, 10.0) if g.degree(nodes[0]) > 1 else 3.0
-    end = 3.0 if g.degree(nodes[-1]) == 1 else min(0.3 * last, 10.0)
+    frac, cap = (0.45, 14.0) if small else (0.3, 10.0)
+    start = min(frac * first, cap) if g.degree(nodes[0]) > 1 else 3.0
+    end = 3.0 if g.degree(nodes[-1]) == 1 else min(frac * last, cap)
     return start, end
 
 
 def generate(out_dir, seed: int = 0, small: bool = False, demo_drives: int | None = None,
              vary_lighting: bool = False, test_lighting: str = "dusk", workers: int = 2,
-             progress=print) -> dict:
-    """Write the campus's drive logs and world.json under out_dir; returns a summary."""
+             progress=print, only=None) -> dict:
+    """Write the campus's drive logs and world.json under out_dir; returns a summary.
+
+    only: names of the drives to write (e.g. ["test_00"]); the others are planned, not rendered,
+    so what is written is identical to a full run's."""
     from .ground import build_ground
 
     out = Path(out_dir)
@@ -178,7 +193,12 @@ def generate(out_dir, seed: int = 0, small: bool = False, demo_drives: int | Non
     t0 = time.time()
     camera = default_camera()
     world, jobs, routes = plan_campus(seed, small, demo_drives, vary_lighting, test_lighting, camera)
-    ground = build_ground(world)
+    all_jobs = jobs
+    if only is not None:
+        unknown = set(only) - {j[0].name for j in jobs}
+        if unknown:
+            raise ValueError(f"no drive named {', '.join(sorted(unknown))} in this campus")
+        jobs = [j for j in jobs if j[0].name in set(only)]
     if progress:
         progress(f"campus seed {seed}: {len(world.graph.nodes)} nodes, {len(world.graph.edges)} roads, "
                  f"{len(world.buildings)} buildings, {len(world.cars)} parked cars, "
@@ -186,20 +206,23 @@ def generate(out_dir, seed: int = 0, small: bool = False, demo_drives: int | Non
                  f"{sum(len(j[0]) for j in jobs)} frames (world built in {time.time() - t0:.1f} s)")
     wj = world.to_dict()
     wj["routes"] = {k: [int(n) for n in v] for k, v in routes.items()}
-    for plan, _, _ in jobs:
+    for plan, _, _ in all_jobs:
         if plan.name in ("demo_00", "test_00"):
             wj["routes"][plan.kind + "_path"] = plan.route.xy[::40].round(2).tolist()
     wj["camera"] = camera.to_dict()
     atomic_write_text(out / "world.json", json.dumps(wj))
-    _JOB.update(world=world, ground=ground, camera=camera, plans=jobs, out=out, progress=progress)
     try:
-        if workers > 1 and len(jobs) > 1 and "fork" in mp.get_all_start_methods():
-            with mp.get_context("fork").Pool(min(workers, len(jobs))) as pool:
-                # longest first, so the two workers finish together
+        if workers > 1 and len(jobs) > 1:
+            ctx = mp.get_context("spawn")
+            with ctx.Pool(min(workers, len(jobs)), initializer=_init_worker,
+                          initargs=(world, camera, jobs, out, progress is not None)) as pool:
+                # longest first, so the workers finish together
                 order = sorted(range(len(jobs)), key=lambda i: -len(jobs[i][0]))
-                for _ in pool.imap_unordered(_work, order):
+                for name in pool.imap_unordered(_work, order):
                     pass
         else:
+            _JOB.update(world=world, ground=build_ground(world), camera=camera, plans=jobs, out=out,
+                        progress=progress)
             for i in range(len(jobs)):
                 _work(i)
     finally:

@@ -52,7 +52,7 @@ def _connected(nodes, edges) -> bool:
 
 def campus_graph(rng, small: bool) -> RoadGraph:
     nx, ny = (3, 3) if small else (6, 5)
-    lo, hi = (28.0, 36.0) if small else (26.0, 38.0)
+    lo, hi = (22.0, 27.0) if small else (26.0, 38.0)
     for _attempt in range(200):
         xs = np.r_[0.0, np.cumsum(rng.uniform(lo, hi, nx - 1))]
         ys = np.r_[0.0, np.cumsum(rng.uniform(lo, hi, ny - 1))]

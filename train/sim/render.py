@@ -90,13 +90,10 @@ class Renderer:
         self.gx = np.where(self.ground_mask, gx, 0).astype(np.float32)
         self.gy = np.where(self.ground_mask, gy, 0).astype(np.float32)
         # footprint of a pixel on the ground -> mip level (fractional)
-        fx = np.abs(np.diff(np.stack([gx, gy], -1), axis=1, append=np.nan))
-        fy = np.abs(np.diff(np.stack([gx, gy], -1), axis=0, append=np.nan))
-        fu = np.linalg.norm(np.nan_to_num(fx, nan=0.0, posinf=1e3), axis=-1)
-        fv = np.linalg.norm(np.nan_to_num(fy, nan=0.0, posinf=1e3), axis=-1)
-        fu[:, -1] = fu[:, -2]
-        fv[-1, :] = fv[-2, :]
-        self.footprint = np.sqrt(np.maximum(fu, 1e-4) * np.maximum(fv, 1e-4))
+        g = np.stack([np.where(self.ground_mask, gx, 1e4), np.where(self.ground_mask, gy, 1e4)], -1)
+        fu = np.linalg.norm(np.diff(g, axis=1, append=g[:, -1:] * 2 - g[:, -2:-1]), axis=-1)
+        fv = np.linalg.norm(np.diff(g, axis=0, append=g[-1:] * 2 - g[-2:-1]), axis=-1)
+        self.footprint = np.sqrt(np.clip(fu, 1e-4, 1e4) * np.clip(fv, 1e-4, 1e4))
         self.rows = np.nonzero(self.ground_mask.any(axis=1))[0]
         self.row0 = int(self.rows.min()) if len(self.rows) else H
         # sky: elevation and azimuth of each pixel's ray in the base frame
@@ -250,14 +247,18 @@ class Renderer:
         self.blob_col = np.array(blob_col, np.float32).reshape(-1, 3)
         self.trees = self.world.trees
         self.tree_xy = np.array([[t.x, t.y] for t in self.trees]).reshape(-1, 2)
+        self.trunk_r = np.array([t.trunk_r for t in self.trees], float)
+        self.trunk_top = np.array([t.trunk_h + t.crown_r for t in self.trees], float)
+        # base frame -> optical frame in one matrix (p_opt = (p_base - t) @ _body_opt)
+        self._body_opt = self.camera.base_R_body @ BODY_TO_OPTICAL.T
         self.obj_kind = np.array(obj_kind, int)
         self.obj_items = obj_faces
         self.obj_rect = np.array(rects, float).reshape(-1, 6)
         self.n_boxes = int(np.sum(self.obj_kind == 0))
 
     def _to_optical(self, pts_world, base_p, R):
-        """World points (N, 3) to the optical frame for a base pose (position, rotation)."""
-        return self.camera.base_to_optical((pts_world - base_p) @ R)
+        """World points (..., 3) to the optical frame for a base pose (position, rotation)."""
+        return ((pts_world - base_p) @ R - self.camera.translation) @ self._body_opt
 
     def _project_opt(self, opt):
         cam = self.camera
@@ -267,6 +268,23 @@ class Renderer:
 
     def _fog_factor(self, dist):
         return (1 - np.exp(-np.asarray(dist) / self.light["fog_m"])).astype(np.float32)
+
+    def _polys(self, opt, ok_whole):
+        """Pixel polygons (fixed point) of optical-frame polygons (N, K, 3): projected directly
+        when wholly in front, else clipped; None where nothing is left."""
+        SC = float(1 << SHIFT)
+        out = [None] * len(opt)
+        if ok_whole.any():
+            uv = np.round(self._project_opt(opt[ok_whole]) * SC).astype(np.int32)
+            for j, poly in zip(np.nonzero(ok_whole)[0], uv):
+                out[j] = poly
+        return out
+
+    def _clip_project(self, poly_opt):
+        poly = _clip_polygon(poly_opt, _PLANES)
+        if len(poly) < 3:
+            return None
+        return np.round(self._project_opt(poly) * float(1 << SHIFT)).astype(np.int32)
 
     def _draw_objects(self, img, xy, yaw):
         c, s = math.cos(yaw), math.sin(yaw)
@@ -284,96 +302,98 @@ class Renderer:
         ahead = rel @ np.array([c, s]) > -reach - 2.0
         idx = np.nonzero((near_d < DRAW_RANGE) & ahead)[0]
         order = idx[np.lexsort((-np.linalg.norm(rel[idx], axis=1), -near_d[idx]))]  # far to near
-        boxes = [k for k in order if self.obj_kind[k] == 0]
-        trees = [k for k in order if self.obj_kind[k] == 1]
-        SC = float(1 << SHIFT)
-        # every candidate face at once
-        face_uv, face_col, face_state = {}, {}, {}
-        if boxes:
+        kinds = self.obj_kind[order]
+        boxes, trees = order[kinds == 0], order[kinds == 1]
+        face_poly, face_col, win_polys = {}, {}, {}
+        if len(boxes):
             fi = np.concatenate([self.obj_items[k] for k in boxes])
             q = self.face_q[fi]
             front = np.einsum("ij,ij->i", self.face_n[fi], cam_w - q[:, 0]) > 0
-            opt = self._to_optical(q.reshape(-1, 3), base_p, R).reshape(-1, 4, 3)
-            zmin, zmax = opt[..., 2].min(axis=1), opt[..., 2].max(axis=1)
+            fi, q = fi[front], q[front]
+            opt = self._to_optical(q, base_p, R)
+            z = opt[..., 2]
+            zmin, zmax = z.min(axis=1), z.max(axis=1)
+            keep = zmax > NEAR
+            fi, opt, zmin = fi[keep], opt[keep], zmin[keep]
             f = self._fog_factor(np.linalg.norm(self.face_ctr[fi] - xy, axis=1))[:, None]
-            cols = self.face_c[fi] * (1 - f) + self.haze * f
-            whole = front & (zmin > NEAR)
-            uv = np.zeros((len(fi), 4, 2))
+            cols = (self.face_c[fi] * (1 - f) + self.haze * f).tolist()
+            whole = zmin > NEAR
             if whole.any():
-                uv[whole] = self._project_opt(opt[whole])
-            whole &= np.all(np.abs(uv) < 20000, axis=(1, 2))
-            for j, fidx in enumerate(fi):
-                if not front[j] or zmax[j] <= NEAR:
-                    continue
-                if whole[j]:
-                    face_uv[fidx] = np.round(uv[j] * SC).astype(np.int32)
-                else:
-                    poly = _clip_polygon(opt[j], _PLANES)
-                    if len(poly) < 3:
-                        continue
-                    face_uv[fidx] = np.round(self._project_opt(poly) * SC).astype(np.int32)
-                face_col[fidx] = cols[j].tolist()
-                face_state[fidx] = (zmin[j] > 1.0, f[j, 0])
-            # windows of the faces seen whole
-            wsel = [self.win_of_face[fx] for fx in face_uv if fx in self.win_of_face and face_state[fx][0]]
-            win_uv = {}
-            if wsel:
-                wi = np.concatenate(wsel)
-                wopt = self._to_optical(self.win_q[wi].reshape(-1, 3), base_p, R).reshape(-1, 4, 3)
-                wuv = self._project_opt(wopt)
-                ok = np.all(wopt[..., 2] > NEAR, axis=1) & np.all(np.abs(wuv) < 20000, axis=(1, 2))
-                for j, w in enumerate(wi):
-                    if ok[j]:
-                        win_uv[int(w)] = np.round(wuv[j] * SC).astype(np.int32)
-        if trees:
-            ti = np.array(trees) - self.n_boxes
-            txy = self.tree_xy[ti]
+                uvw = self._project_opt(opt[whole])
+                whole[np.nonzero(whole)[0][np.abs(uvw).max(axis=(1, 2)) > 20000]] = False
+            polys = self._polys(opt, whole)
+            for j, fidx in enumerate(fi.tolist()):
+                poly = polys[j] if whole[j] else self._clip_project(opt[j])
+                if poly is not None:
+                    face_poly[fidx] = poly
+                    face_col[fidx] = cols[j]
+            # windows of the faces seen whole and close enough for windows to show
+            wfaces = [(fidx, j) for j, fidx in enumerate(fi.tolist())
+                      if fidx in face_poly and whole[j] and zmin[j] > 1.0 and fidx in self.win_of_face]
+            if wfaces:
+                wi = np.concatenate([self.win_of_face[fx] for fx, _ in wfaces])
+                wopt = self._to_optical(self.win_q[wi], base_p, R)
+                ok = np.all(wopt[..., 2] > NEAR, axis=1)
+                wuv = self._project_opt(np.where(ok[:, None, None], wopt, 1.0))
+                ok &= np.abs(wuv).max(axis=(1, 2)) < 20000
+                ok &= (wuv[:, :, 1].max(axis=1) - wuv[:, :, 1].min(axis=1)) > 1.5   # not sub-pixel
+                wpix = np.round(wuv * float(1 << SHIFT)).astype(np.int32)
+                k0 = 0
+                for fx, j in wfaces:
+                    n = len(self.win_of_face[fx])
+                    sel = np.nonzero(ok[k0:k0 + n])[0] + k0
+                    if len(sel):
+                        fw = float(f[j, 0])
+                        col = (self.win_c[wi[sel[0]]] * (1 - fw) + self.haze * fw).tolist()
+                        win_polys[fx] = (list(wpix[sel]), col)
+                    k0 += n
+        if len(trees):
             bi = np.concatenate([self.obj_items[k] for k in trees])
             bopt = self._to_optical(self.blob_c[bi], base_p, R)
             blob_at = {int(b): j for j, b in enumerate(bi)}
             bf = self._fog_factor(np.linalg.norm(self.blob_c[bi][:, :2] - xy, axis=1))[:, None]
-            bcol = self.blob_col[bi] * (1 - bf) + self.haze * bf
+            bcol = (self.blob_col[bi] * (1 - bf) + self.haze * bf).tolist()
             buv = self._project_opt(np.where(bopt[:, 2:3] > 1e-3, bopt, 1.0))
             brad = self.camera.K[0, 0] * self.blob_r[bi] / np.maximum(bopt[:, 2], 1e-3)
-        for k in order:
+            bshow = (bopt[:, 2] > NEAR + 0.5 * self.blob_r[bi]) & (brad < 3000) & (brad > 0.4) & \
+                (buv[:, 0] > -brad) & (buv[:, 0] < self.W + brad) & (buv[:, 1] > -brad) & (buv[:, 1] < self.H + brad)
+            bc16 = np.round(buv * 16).astype(np.int64).tolist()
+            br16 = np.round(brad * 16).astype(np.int64).tolist()
+            # trunks: camera-facing quads, all at once
+            ti = trees - self.n_boxes
+            t_xy = self.tree_xy[ti]
+            side = np.column_stack([-(t_xy[:, 1] - xy[1]), t_xy[:, 0] - xy[0]])
+            side = side / (np.linalg.norm(side, axis=1, keepdims=True) + 1e-9) * self.trunk_r[ti][:, None]
+            p0 = np.column_stack([t_xy, np.zeros(len(ti))])
+            s3 = np.column_stack([side, np.zeros(len(ti))])
+            top = np.column_stack([np.zeros((len(ti), 2)), self.trunk_top[ti]])
+            tq = np.stack([p0 - s3, p0 + s3, p0 + s3 + top, p0 - s3 + top], axis=1)
+            topt = self._to_optical(tq, base_p, R)
+            tz = topt[..., 2]
+            twhole = tz.min(axis=1) > NEAR
+            tpolys = self._polys(topt, twhole)
+            tf = self._fog_factor(np.linalg.norm(t_xy - xy, axis=1))[:, None]
+            tcol = (self.trunk_col * (1 - tf) + self.haze * tf).tolist()
+            tree_pos = {int(k): j for j, k in enumerate(trees)}
+        for k in order.tolist():
             if self.obj_kind[k] == 0:
-                for fidx in self.obj_items[k]:
-                    pts = face_uv.get(int(fidx))
-                    if pts is None:
+                for fidx in self.obj_items[k].tolist():
+                    poly = face_poly.get(fidx)
+                    if poly is None:
                         continue
-                    cv2.fillPoly(img, [pts], face_col[int(fidx)], lineType=cv2.LINE_AA, shift=SHIFT)
-                    wins = self.win_of_face.get(int(fidx))
-                    if wins is not None and face_state[int(fidx)][0]:
-                        fw = face_state[int(fidx)][1]
-                        for w in wins:
-                            wp = win_uv.get(int(w))
-                            if wp is not None:
-                                col = (self.win_c[w] * (1 - fw) + self.haze * fw).tolist()
-                                cv2.fillPoly(img, [wp], col, lineType=cv2.LINE_AA, shift=SHIFT)
+                    cv2.fillPoly(img, [poly], face_col[fidx], lineType=cv2.LINE_AA, shift=SHIFT)
+                    wp = win_polys.get(fidx)
+                    if wp is not None:
+                        cv2.fillPoly(img, wp[0], wp[1], lineType=cv2.LINE_AA, shift=SHIFT)
             else:
-                t = self.trees[k - self.n_boxes]
-                dist = math.hypot(t.x - xy[0], t.y - xy[1])
-                side = np.array([-(t.y - xy[1]), t.x - xy[0], 0.0])
-                side = side / (np.linalg.norm(side) + 1e-9) * t.trunk_r
-                p0 = np.array([t.x, t.y, 0.0])
-                top = np.array([0, 0, t.trunk_h + t.crown_r])
-                quad = np.array([p0 - side, p0 + side, p0 + side + top, p0 - side + top])
-                poly = _clip_polygon(self._to_optical(quad, base_p, R), _PLANES)
-                if len(poly) >= 3:
-                    f = float(self._fog_factor(dist))
-                    cv2.fillPoly(img, [np.round(self._project_opt(poly) * SC).astype(np.int32)],
-                                 (self.trunk_col * (1 - f) + self.haze * f).tolist(), lineType=cv2.LINE_AA,
-                                 shift=SHIFT)
-                for b in self.obj_items[k]:
-                    j = blob_at[int(b)]
-                    if bopt[j, 2] < NEAR + 0.5 * self.blob_r[b]:
-                        continue
-                    u, v = buv[j]
-                    r = brad[j]
-                    if r > 3000 or not (-r < u < self.W + r and -r < v < self.H + r):
-                        continue
-                    cv2.circle(img, (int(u * 16), int(v * 16)), int(r * 16), bcol[j].tolist(), -1,
-                               lineType=cv2.LINE_AA, shift=4)
+                j = tree_pos[k]
+                poly = tpolys[j] if twhole[j] else (self._clip_project(topt[j]) if tz[j].max() > NEAR else None)
+                if poly is not None:
+                    cv2.fillPoly(img, [poly], tcol[j], lineType=cv2.LINE_AA, shift=SHIFT)
+                for b in self.obj_items[k].tolist():
+                    m = blob_at[b]
+                    if bshow[m]:
+                        cv2.circle(img, bc16[m], br16[m], bcol[m], -1, lineType=cv2.LINE_AA, shift=4)
 
     # --- one frame ----------------------------------------------------------------------
     def _setup_frame_constants(self):
@@ -395,10 +415,10 @@ class Renderer:
             near = np.nonzero(dw.max(axis=1) > 0)[0]
             self.detail_row = int(near.min()) if len(near) else None
             if self.detail_row is not None:
-                self.detail_gain = (0.12 * dw[self.detail_row:])[..., None].astype(np.float32)
+                self.detail_gain2 = np.ascontiguousarray(0.12 * dw[self.detail_row:], np.float32)
             g = self.ground_mask[r0:][..., None].astype(np.float32)
             f = self.fog[r0:][..., None]
-            self.ground_alpha = (g * (1 - f)).astype(np.float32)
+            self.ground_alpha2 = np.ascontiguousarray((g * (1 - f))[..., 0], np.float32)
             self.ground_haze = (g * f * self.haze).astype(np.float32)
             self.keep_sky = (1 - g).astype(np.float32)
             self.gx_r, self.gy_r = self.gx[r0:], self.gy[r0:]
@@ -407,9 +427,18 @@ class Renderer:
         self.sky_rows = int(np.nonzero((~self.ground_mask).any(axis=1))[0].max()) + 1 \
             if (~self.ground_mask).any() else 0
         self.el_map = (np.clip(self.elev[:self.sky_rows] / 0.7, 0, 1) * 127).astype(np.float32)
-        self.az_base = (self.azim[:self.sky_rows] / (2 * math.pi) * 1024).astype(np.float32)
+        self.az_base = (np.mod(self.azim[:self.sky_rows], 2 * math.pi) / (2 * math.pi) * 1024).astype(np.float32)
         self.cloud_col = np.array(self.light["sky_horizon"], np.float32) * 1.05
-        self.post_gain = (self.vignette * self.light["exposure"] * 255.0).astype(np.float32)
+        self.post_gain3 = np.ascontiguousarray(np.repeat(self.vignette * self.light["exposure"] * 255.0, 3, axis=2),
+                                               np.float32)
+        # the sky panorama: azimuth (1024 columns = 360 deg) x elevation (128 rows = 0..40 deg)
+        el = (np.arange(128, dtype=np.float32) / 127 * 0.7)[:, None, None]
+        top = np.array(self.light["sky_top"], np.float32)
+        hor = np.array(self.light["sky_horizon"], np.float32)
+        e = np.clip(el / 0.6, 0, 1)
+        grad = (hor * (1 - e) + top * e) * self.light["exposure"] ** 0.3
+        cl = self.clouds[..., None]
+        self.sky_pan = np.ascontiguousarray(grad * (1 - cl) + self.cloud_col * cl, np.float32)
         rng = np.random.default_rng([self.rng_seed, 13])
         self.noise_tall = rng.standard_normal((H + 64, W, 3)).astype(np.float32)
 
@@ -417,25 +446,24 @@ class Renderer:
         """The BGR uint8 frame seen from base pose (x, y, yaw)."""
         H, W, r0 = self.H, self.W, self.row0
         rng = np.random.default_rng([self.rng_seed, 12, frame_index])
-        img = np.empty((H, W, 3), np.float32)
-        # sky with clouds at fixed world azimuth
+        img = np.zeros((H, W, 3), np.float32)   # zeros, not empty: sky weights of 0 meet it
+        # sky: the panorama (gradient + clouds, fixed in world azimuth) turned by the yaw
         if self.sky_rows:
-            az = np.mod(self.az_base + yaw * (1024 / (2 * math.pi)), 1024).astype(np.float32)
-            cl = cv2.remap(self.clouds, az, self.el_map, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)[..., None]
-            img[:self.sky_rows] = self.sky[:self.sky_rows] * (1 - cl) + self.cloud_col * cl
+            az = self.az_base + np.float32(yaw * 1024 / (2 * math.pi))
+            img[:self.sky_rows] = cv2.remap(self.sky_pan, az, self.el_map, cv2.INTER_LINEAR,
+                                            borderMode=cv2.BORDER_WRAP)
         if r0 < H:
             c, s = math.cos(yaw), math.sin(yaw)
             gr = self.gr
-            wx = xy[0] + c * self.gx_r - s * self.gy_r
-            wy = xy[1] + s * self.gx_r + c * self.gy_r
-            mx = ((wx - gr.x0) / gr.res).astype(np.float32)
-            my = ((wy - gr.y0) / gr.res).astype(np.float32)
+            k = 1.0 / gr.res
+            # raster coordinates of every ground pixel: one fused multiply-add each
+            mx = cv2.addWeighted(self.gx_r, c * k, self.gy_r, -s * k, (xy[0] - gr.x0) * k)
+            my = cv2.addWeighted(self.gx_r, s * k, self.gy_r, c * k, (xy[1] - gr.y0) * k)
             acc = np.zeros((H - r0, W, 3), np.float32)
             wet = np.zeros((H - r0, W), np.float32) if self.road_pyr is not None else None
             for level, b0, b1, w in self.bands:
-                sc = 1.0 / (1 << level)
-                off = 0.5 * (1 - sc)   # pyrDown pixel centres
-                lx, ly = mx[b0:b1] * sc - off, my[b0:b1] * sc - off
+                sc = 1.0 / (1 << level)   # pyrDown's pixel j is centred on pixel 2j below
+                lx, ly = mx[b0:b1] * sc, my[b0:b1] * sc
                 tex = cv2.remap(self.pyramid[level], lx, ly, cv2.INTER_LINEAR,
                                 borderMode=cv2.BORDER_CONSTANT, borderValue=self.far_color.tolist())
                 acc[b0:b1] += tex * w
@@ -443,17 +471,25 @@ class Renderer:
                     rr = cv2.remap(self.road_pyr[level], lx, ly, cv2.INTER_LINEAR,
                                    borderMode=cv2.BORDER_CONSTANT, borderValue=0)
                     wet[b0:b1] += rr * w[..., 0]
-            if self.detail_row is not None:  # fine grain close to the robot
+            alpha = self.ground_alpha2
+            if self.detail_row is not None:  # fine grain close to the robot (a wrapped tile)
                 n0 = self.detail_row
-                dx = np.mod(wx[n0:] / DETAIL_RES, self.detail.shape[1]).astype(np.float32)
-                dy = np.mod(wy[n0:] / DETAIL_RES, self.detail.shape[0]).astype(np.float32)
+                kd = 1.0 / DETAIL_RES
+                dx = cv2.addWeighted(self.gx_r[n0:], c * kd, self.gy_r[n0:], -s * kd, xy[0] * kd)
+                dy = cv2.addWeighted(self.gx_r[n0:], s * kd, self.gy_r[n0:], c * kd, xy[1] * kd)
                 det = cv2.remap(self.detail, dx, dy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
-                acc[n0:] *= 1 + det[..., None] * self.detail_gain
+                alpha = alpha.copy()
+                alpha[n0:] *= 1 + det * self.detail_gain2
             if wet is not None:  # glossy: the sky mirrored, stronger at grazing angles
                 refl = (wet * self.wet_gain)[..., None]
                 acc = acc * (1 - refl) + self.cloud_col * refl
-            img[r0:] = acc * self.ground_alpha + self.ground_haze + img[r0:] * self.keep_sky \
-                if r0 < self.sky_rows else acc * self.ground_alpha + self.ground_haze
+            ground = acc * alpha[..., None] + self.ground_haze
+            if r0 < self.sky_rows:   # the horizon rows hold both sky and ground
+                n = self.sky_rows - r0
+                img[r0:self.sky_rows] = ground[:n] + img[r0:self.sky_rows] * self.keep_sky[:n]
+                img[self.sky_rows:] = ground[n:]
+            else:
+                img[r0:] = ground
         self._draw_objects(img, xy, yaw)
         # sensor: exposure and vignetting, lens blur, a rare jolt, noise
         img = cv2.GaussianBlur(img, (0, 0), 0.55 + 0.3 * rng.random())
@@ -465,10 +501,9 @@ class Renderer:
             cv2.line(ker, (int(round(cx - cx * math.cos(ang))), int(round(cx - cx * math.sin(ang)))),
                      (int(round(cx + cx * math.cos(ang))), int(round(cx + cx * math.sin(ang)))), 1.0, 1)
             img = cv2.filter2D(img, -1, ker / max(ker.sum(), 1e-6))
-        img *= self.post_gain * float(rng.uniform(0.97, 1.03))
+        img = cv2.multiply(img, self.post_gain3, scale=float(rng.uniform(0.97, 1.03)))
         o = int(rng.integers(0, 64))
-        sigma = self.light["noise"] * float(rng.uniform(0.8, 1.2))
-        img += self.noise_tall[o:o + H] * sigma
+        img = cv2.scaleAdd(self.noise_tall[o:o + H], self.light["noise"] * float(rng.uniform(0.8, 1.2)), img)
         return np.clip(img, 0, 255).astype(np.uint8)
 
 

@@ -1,0 +1,237 @@
+"""`tracenet export`: the graph, its metadata contract, the self-checks, atomic writing, bad input.
+
+A tiny real TraceNet (mobilenetv2 x0.25, BatchNorm statistics randomised so eval mode is a real
+affine map) goes through the real exporter and ONNX Runtime; the runtime's own ModelSession
+loads the result.  A graph with its top pad frozen at the tracing size (what a plain trace of
+TraceNet.infer gives) is the defect the checks must catch.
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import onnx
+import pytest
+import torch
+from onnx import numpy_helper
+
+from export import graph as export_graph
+from export import verify
+from export.onnx_export import export_checkpoint, parse_size
+from runtime.errors import TraceNetError
+from runtime.inference import ModelSession
+from runtime.layout import parse_layout
+from train.checkpoint import load_checkpoint, save_checkpoint
+from train.dataset import to_tensor
+from train.model import TraceNetConfig, build_model
+
+torch.set_num_threads(1)
+REPO = Path(__file__).resolve().parents[1]
+TINY = dict(backbone="mobilenetv2", width_mult=0.25, att_hidden=16, dist_hidden=8)
+SIZES = [(224, 224), (314, 628), (250, 410)]
+
+
+def tiny_checkpoint(path, seed=0, **overrides):
+    torch.manual_seed(seed)
+    cfg = TraceNetConfig(**{**TINY, **overrides})
+    net = build_model(cfg, load_pretrained=False)
+    g = torch.Generator().manual_seed(seed)
+    for m in net.modules():
+        if isinstance(m, torch.nn.BatchNorm2d):
+            m.running_mean.copy_(torch.randn(m.num_features, generator=g) * 0.1)
+            m.running_var.copy_(torch.rand(m.num_features, generator=g) + 0.5)
+            m.weight.data.copy_(torch.rand(m.num_features, generator=g) + 0.5)
+            m.bias.data.copy_(torch.randn(m.num_features, generator=g) * 0.1)
+    for m in [*net.attention.modules(), *net.distance.modules()]:  # O(1) outputs, not the 0.01 init's
+        if isinstance(m, torch.nn.Conv2d):
+            fan_in = m.in_channels * m.kernel_size[0] * m.kernel_size[1]
+            m.weight.data.copy_(torch.randn(m.weight.shape, generator=g) * (2.0 / fan_in) ** 0.5)
+    extra = {"train_config": {"labels": "runs/labels/labels-index.json", "hold_out": ["drive-07"], "epochs": 3,
+                              "seed": 0}, "val": {"val_top1": 0.5}}
+    save_checkpoint(path, net, cfg, epoch=2, extra=extra)
+    return Path(path)
+
+
+def freeze_pad(model: onnx.ModelProto, rows: int = 6) -> onnx.ModelProto:
+    """The defect: the top pad of the tracing height (6 rows at H = 314) for every height."""
+    model = onnx.ModelProto.FromString(model.SerializeToString())
+    pad = next(n for n in model.graph.node if n.op_type == "Pad" and n.output[0] == export_graph.PADDED)
+    model.graph.initializer.append(numpy_helper.from_array(np.array([0, 0, rows, 0, 0, 0, 0, 0], np.int64), "frozen"))
+    pad.input[1] = "frozen"
+    return model
+
+
+@pytest.fixture(scope="module")
+def ckpt(tmp_path_factory):
+    return tiny_checkpoint(tmp_path_factory.mktemp("ckpt") / "tiny.pt")
+
+
+@pytest.fixture(scope="module")
+def net(ckpt):
+    return load_checkpoint(ckpt)[0]
+
+
+@pytest.fixture(scope="module")
+def exported(ckpt, tmp_path_factory):
+    out = tmp_path_factory.mktemp("export") / "model.onnx"
+    report = export_checkpoint(ckpt, out, (314, 628), log=lambda line: None)
+    return out, report
+
+
+def test_the_file_is_a_clean_checked_graph_with_dynamic_size(exported):
+    path, _ = exported
+    model = onnx.load(str(path))
+    onnx.checker.check_model(model, full_check=True)
+    (inp,) = model.graph.input
+    dims = [d.dim_param or d.dim_value for d in inp.type.tensor_type.shape.dim]
+    assert inp.type.tensor_type.elem_type == onnx.TensorProto.UINT8 and dims == ["batch", "height", "width", 3]
+    assert [o.name for o in model.graph.output] == ["attention", "distance"]  # no top-1 head
+    ops = {n.op_type for n in model.graph.node}
+    assert not ops & {"Identity", "Constant", "BatchNormalization", "GlobalAveragePool", "Gemm"}
+    assert model.opset_import[0].version == export_graph.DEFAULT_OPSET >= 17
+
+
+def test_metadata_is_the_models_layout_plus_provenance(exported, ckpt, net):
+    path, _ = exported
+    meta = {p.key: p.value for p in onnx.load(str(path)).metadata_props}
+    lay = parse_layout(meta)
+    want = net.layout((314, 628))
+    assert lay.classes == ("straight", "left", "right")
+    assert (lay.attention, lay.distance) == (want.attention, want.distance)
+    assert lay.attention.row_offset == lay.attention.offset - 6  # 6 rows of top pad at H = 314
+    assert dataclasses.replace(lay.input, layout="NCHW-float", color="RGB") == want.input
+    assert (lay.input.layout, lay.input.color, lay.input.height, lay.input.width) == ("NHWC-uint8", "BGR", 314, 628)
+    assert (lay.threshold, lay.max_distance_m) == (want.threshold, want.max_distance_m)
+    prov = lay.provenance
+    assert prov["checkpoint_sha256"] == hashlib.sha256(ckpt.read_bytes()).hexdigest()
+    assert prov["data"] == {"labels": "runs/labels/labels-index.json", "hold_out": ["drive-07"]}
+    assert prov["epoch"] == 2 and prov["val"] == {"val_top1": 0.5} and prov["precision"] == "fp32"
+    assert prov["backbone"] == "mobilenetv2" and prov["width_mult"] == 0.25
+    head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True, text=True).stdout.strip()
+    if head:
+        assert prov["git"].startswith(head)
+    assert prov["exported_at"].endswith("+00:00") and prov["tracenet_version"]
+    assert '"pad_top_rows": 6' in meta["tracenet.grid"]
+
+
+def test_the_runtime_session_matches_torch_at_every_size(exported, net):
+    """The file through runtime.inference.ModelSession (uint8 BGR in) against TraceNet.infer, at
+    sizes whose top pad is 0, 6 and 6 rows: the in-graph pad follows the height."""
+    path, report = exported
+    sess = ModelSession(path, threads=1, warmup_runs=1)
+    assert (sess.height, sess.width) == (314, 628) and sess.nhwc and not sess.rgb
+    assert sess.attention_shape == (1, 3, 20, 40) and sess.distance_shape == (1, 3, 7, 27)
+    for h, w in SIZES:
+        img = verify.probe_frame((h, w), seed=h + w)
+        att, dist = sess.run(img)
+        with torch.no_grad():
+            ta, td = net.infer(to_tensor([img], net.cfg.mean, net.cfg.std))
+        assert att.shape == ta.shape and dist.shape == td.shape
+        assert np.abs(att - ta.numpy()).max() <= 1e-4 and np.abs(dist - td.numpy()).max() <= 1e-4
+        assert np.abs(ta.numpy()).max() > 0.1  # the comparison is not between two near-zero maps
+    assert set(report["fp32"]["torch_max_diff"]) == {"224x224", "314x628", "250x410"}
+    assert len(sess.infer(verify.probe_frame((314, 628)))) == 3
+
+
+def test_sliding_window_report_covers_both_heads(exported):
+    sliding = exported[1]["fp32"]["sliding_window"]
+    assert sliding["margin_cells"] == 10  # MobileNetV2's 267-pixel receptive field
+    assert sum(f["attention_cells"] for f in sliding["frames"]) > 0
+    assert sum(f["distance_cells"] for f in sliding["frames"]) > 0
+    assert sliding["frames"][0]["size"] == "314x628"
+
+
+def test_nchw_float_variant_gives_the_same_maps(ckpt, exported, tmp_path):
+    out = tmp_path / "float.onnx"
+    export_checkpoint(ckpt, out, (314, 628), nhwc_uint8=False, opset=17, log=lambda line: None)
+    float_sess, uint8_sess = ModelSession(out, warmup_runs=1), ModelSession(exported[0], warmup_runs=1)
+    assert not float_sess.nhwc and float_sess.rgb
+    assert float_sess.session.get_inputs()[0].shape == ["batch", 3, "height", "width"]
+    img = verify.probe_frame((314, 628), seed=5)
+    for a, b in zip(float_sess.run(img), uint8_sess.run(img)):
+        assert np.abs(a - b).max() <= 1e-5
+
+
+def test_the_checks_catch_a_pad_frozen_at_the_tracing_height(net):
+    lay = dataclasses.replace(net.layout((314, 628)))
+    lay = dataclasses.replace(lay, input=dataclasses.replace(lay.input, layout="NHWC-uint8", color="BGR"))
+    good = export_graph.build_graph(net)
+    bad = verify.session(freeze_pad(good).SerializeToString())
+    verify.check_against_torch(verify.session(good.SerializeToString()), lay, net, SIZES)
+    with pytest.raises(verify.ExportCheckError, match="224x224"):
+        verify.check_against_torch(bad, lay, net, SIZES)
+    verify.check_against_torch(bad, lay, net, [(314, 628)])  # right at the height it was frozen at ...
+    with pytest.raises(verify.ExportCheckError, match="sliding window"):  # ... but not on a grid-aligned crop
+        verify.check_sliding_window(bad, lay, net, (314, 628), margin=10)
+
+
+def test_a_failed_check_writes_nothing(ckpt, tmp_path, monkeypatch):
+    out = tmp_path / "model.onnx"
+    out.write_bytes(b"the previous model")
+    real = export_graph.build_graph
+    monkeypatch.setattr(export_graph, "build_graph", lambda *a, **k: freeze_pad(real(*a, **k)))
+    with pytest.raises(verify.ExportCheckError, match="224x224"):
+        export_checkpoint(ckpt, out, (314, 628), log=lambda line: None)
+    assert out.read_bytes() == b"the previous model"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["model.onnx"]  # no temporary left
+
+
+def test_input_size_and_opset_are_checked(ckpt, tmp_path):
+    assert parse_size("314x628") == (314, 628)
+    with pytest.raises(TraceNetError, match="HEIGHTxWIDTH"):
+        parse_size("628")
+    with pytest.raises(TraceNetError, match="at least the view size 224"):
+        export_checkpoint(ckpt, tmp_path / "m.onnx", (200, 628), log=lambda line: None)
+    with pytest.raises(TraceNetError, match="--opset 12"):
+        export_checkpoint(ckpt, tmp_path / "m.onnx", (314, 628), opset=12, log=lambda line: None)
+    assert list(tmp_path.iterdir()) == []
+
+
+# --- the command line: one-line errors, exit status 1, nothing written --------------------------
+def cli(*args):
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    return subprocess.run([sys.executable, "-m", "tracenet.cli", "export", *map(str, args)], cwd=REPO, env=env,
+                          capture_output=True, text=True, timeout=120)
+
+
+def assert_one_line_error(proc, *words):
+    assert proc.returncode == 1, proc.stderr
+    assert proc.stderr.startswith("error: ") and proc.stderr.count("\n") == 1, proc.stderr
+    for w in words:
+        assert w in proc.stderr, proc.stderr
+
+
+@pytest.fixture(scope="module")
+def bad_checkpoints(ckpt, tmp_path_factory):
+    root = tmp_path_factory.mktemp("bad")
+    truncated = root / "truncated.pt"
+    data = ckpt.read_bytes()
+    truncated.write_bytes(data[: len(data) // 2])
+    other = root / "other.pt"  # the weights of a x0.25 net under a x0.5 net's config
+    payload = torch.load(ckpt, weights_only=True)
+    payload["model_args"]["width_mult"] = 0.5
+    torch.save(payload, other)
+    return truncated, other
+
+
+def test_cli_truncated_checkpoint_leaves_the_destination_untouched(bad_checkpoints, tmp_path):
+    out = tmp_path / "model.onnx"
+    out.write_bytes(b"the previous model")
+    proc = cli(bad_checkpoints[0], "--out", out)
+    assert_one_line_error(proc, "truncated.pt", "truncated")
+    assert out.read_bytes() == b"the previous model" and len(list(tmp_path.iterdir())) == 1
+
+
+def test_cli_other_architecture_and_unwritable_destination(bad_checkpoints, ckpt, tmp_path):
+    proc = cli(bad_checkpoints[1], "--out", tmp_path / "model.onnx")
+    assert_one_line_error(proc, "other.pt", "another architecture")
+    blocker = tmp_path / "not-a-folder"
+    blocker.write_text("a file where the destination's folder should be")
+    proc = cli(ckpt, "--out", blocker / "model.onnx")
+    assert_one_line_error(proc, "not-a-folder/model.onnx", "cannot write")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["not-a-folder"]

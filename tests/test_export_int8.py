@@ -1,0 +1,112 @@
+"""`tracenet export --int8`: QDQ u8s8 calibrated on drive frames, the accuracy gate, refusal."""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import onnx
+import pytest
+import torch
+
+from export.onnx_export import export_checkpoint
+from export.quantize import QuantizationRefused, gate
+from export.verify import probe_frame
+from runtime.errors import TraceNetError
+from runtime.inference import ModelSession
+from runtime.layout import parse_layout
+from tests.drive_factory import make_drive
+from tests.model_factory import write_painted_drive
+from tests.test_export import tiny_checkpoint
+from train.evaluate import evaluate
+
+torch.set_num_threads(1)
+REPO = Path(__file__).resolve().parents[1]
+PAINTED = [{"straight": (314, 250)}, {"left": (100, 200), "straight": (300, 250)}, {"right": (500, 220)}, {}] * 2
+
+
+@pytest.fixture(scope="module")
+def setup(tmp_path_factory):
+    root = tmp_path_factory.mktemp("int8")
+    ckpt = tiny_checkpoint(root / "tiny.pt")
+    drive = write_painted_drive(root / "drive", PAINTED)
+    out = root / "model-int8.onnx"
+    report = export_checkpoint(ckpt, out, (314, 628), int8=True, calib=[drive], eval_drives=[drive],
+                               calib_frames=6, log=lambda line: None)
+    return root, ckpt, drive, out, report
+
+
+def test_int8_file_is_qdq_with_the_input_stage_in_float(setup):
+    *_, out, _ = setup
+    model = onnx.load(str(out))
+    ops = Counter(n.op_type for n in model.graph.node)
+    assert ops["QuantizeLinear"] > 10 and ops["DequantizeLinear"] > ops["QuantizeLinear"]
+    first_q = next(n for n in model.graph.node if n.op_type == "QuantizeLinear" and not n.input[0].startswith("net."))
+    assert first_q.input[0] == "padded"  # quantisation starts where the uint8 -> float stage ends
+    weights = {t.name: t for t in model.graph.initializer}
+    conv_w = [weights[n.input[0]] for n in model.graph.node
+              if n.op_type == "DequantizeLinear" and n.input[0] in weights and weights[n.input[0]].dims]
+    assert {t.data_type for t in conv_w} >= {onnx.TensorProto.INT8}
+    assert any(t.name.endswith("_zero_point") and t.data_type == onnx.TensorProto.UINT8 for t in model.graph.initializer)
+
+
+def test_int8_reports_accuracy_and_speed_and_records_them(setup, tmp_path):
+    root, _, drive, out, report = setup
+    r = report["int8"]
+    assert r["eval_frames"] == len(PAINTED) and r["eval_drives"] == ["drive"]
+    assert r["fp32_ms"] > 0 and r["int8_ms"] > 0 and r["speedup"] == pytest.approx(r["fp32_ms"] / r["int8_ms"])
+    assert r["accuracy_drop_points"] <= 1.0
+    # the gate's number is what `tracenet evaluate` says about the delivered file
+    scored = evaluate(out, [drive], tmp_path / "eval", pictures=0, progress=False)
+    assert scored["drive"]["complete"]["direction_accuracy"] == pytest.approx(r["int8_direction_accuracy"])
+    prov = parse_layout({p.key: p.value for p in onnx.load(str(out)).metadata_props}).provenance
+    assert prov["precision"] == "int8" and prov["quantization"]["calibration_frames"] == 6
+    assert prov["quantization"]["eval"]["int8_direction_accuracy"] == pytest.approx(r["int8_direction_accuracy"])
+
+
+def test_int8_runs_in_the_runtime_close_to_fp32(setup, tmp_path):
+    _, ckpt, _, out, _ = setup
+    fp32 = tmp_path / "fp32.onnx"
+    export_checkpoint(ckpt, fp32, (314, 628), log=lambda line: None)
+    q, f = ModelSession(out, warmup_runs=1), ModelSession(fp32, warmup_runs=1)
+    img = probe_frame((314, 628), seed=11)
+    (qa, qd), (fa, fd) = q.run(img), f.run(img)
+    assert qa.shape == fa.shape and qd.shape == fd.shape
+    # int8 is not exact, but it is the same function: well correlated, errors small against the range
+    assert np.corrcoef(qa.ravel(), fa.ravel())[0, 1] > 0.9
+    assert np.abs(qd - fd).max() < 0.2 * np.abs(fd).max()
+
+
+def test_gate_refuses_a_drop_of_more_than_one_point():
+    assert gate({"direction_accuracy": 0.850}, {"direction_accuracy": 0.841}, 1.0, "d") == pytest.approx(0.9)
+    with pytest.raises(QuantizationRefused, match="drops 1.10 points"):
+        gate({"direction_accuracy": 0.850}, {"direction_accuracy": 0.839}, 1.0, "d")
+    with pytest.raises(QuantizationRefused):
+        gate({"direction_accuracy": float("nan")}, {"direction_accuracy": 0.9}, 1.0, "d")
+
+
+def test_int8_needs_an_evaluation_drive_with_truth(setup, tmp_path):
+    _, ckpt, _, _, _ = setup
+    bare = make_drive(tmp_path / "bare", camera=None, truth=False)
+    with pytest.raises(TraceNetError, match="--eval-drive"):
+        export_checkpoint(ckpt, tmp_path / "m.onnx", int8=True, calib=[bare], log=lambda line: None)
+    with pytest.raises(TraceNetError, match="--calib"):
+        export_checkpoint(ckpt, tmp_path / "m.onnx", int8=True, log=lambda line: None)
+    assert not (tmp_path / "m.onnx").exists()
+
+
+def test_cli_refusal_is_one_line_and_writes_nothing(setup, tmp_path):
+    """--max-drop -1 demands int8 gain a point, which it cannot: the real refusal path."""
+    _, ckpt, drive, _, _ = setup
+    out = tmp_path / "model.onnx"
+    out.write_bytes(b"the previous model")
+    proc = subprocess.run([sys.executable, "-m", "tracenet.cli", "export", str(ckpt), "--out", str(out), "--int8",
+                           "--calib", str(drive), "--calib-frames", "4", "--max-drop", "-1"], cwd=REPO,
+                          env=dict(os.environ, PYTHONPATH=str(REPO)), capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 1, proc.stderr
+    assert proc.stderr.startswith("error: int8 refused") and proc.stderr.count("\n") == 1, proc.stderr
+    assert "direction accuracy" in proc.stdout  # the numbers were reported before the refusal
+    assert out.read_bytes() == b"the previous model" and len(list(tmp_path.iterdir())) == 1

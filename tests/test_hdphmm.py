@@ -1,0 +1,204 @@
+"""The weak-limit sticky HDP-HMM (train/labels/hdphmm.py): tests that a wrong sampler fails."""
+import itertools
+
+import numpy as np
+import pytest
+
+from train.labels import hdphmm as H
+
+
+def generate(means, sd, T, rng, lo=50, hi=200):
+    """A sequence of regimes with random lengths in [lo, hi), never the same regime twice in a row."""
+    z = []
+    while len(z) < T:
+        k = int(rng.integers(len(means)))
+        if z and k == z[-1]:
+            continue
+        z += [k] * int(rng.integers(lo, hi))
+    z = np.array(z[:T])
+    return np.asarray(means)[z] + rng.normal(0, sd, T), z
+
+
+def agreement(inferred, truth, k):
+    """Best one-to-one relabelling (all permutations: k <= 6 here) -> fraction of equal frames."""
+    labs = np.unique(inferred)
+    n = max(len(labs), k)
+    conf = np.zeros((n, n))
+    for i, lab in enumerate(labs):
+        conf[i, :k] = np.bincount(truth[inferred == lab], minlength=k)
+    best = max(conf[np.arange(n), list(p)].sum() for p in itertools.permutations(range(n)))
+    return best / len(truth)
+
+
+def n_segments(z):
+    return 1 + int(np.sum(z[1:] != z[:-1]))
+
+
+def random_model(L, rng):
+    A = rng.dirichlet(np.ones(L), size=L)
+    pi0 = rng.dirichlet(np.ones(L))
+    mu = rng.normal(0, 1, L)
+    var = rng.uniform(0.3, 1.5, L)
+    return A, pi0, mu, var
+
+
+def brute_force(y, starts, A, pi0, mu, var):
+    """(log p(y), {z: p(z | y)}) by enumerating every state sequence."""
+    L = len(pi0)
+    ll = H.gaussian_loglik(y, mu, var)
+    joint = {}
+    for z in itertools.product(range(L), repeat=len(y)):
+        lp = 0.0
+        for t, k in enumerate(z):
+            lp += np.log(pi0[k]) if starts[t] else np.log(A[z[t - 1], k])
+            lp += ll[t, k]
+        joint[z] = lp
+    vals = np.array(list(joint.values()))
+    logz = np.logaddexp.reduce(vals)
+    return logz, {z: np.exp(v - logz) for z, v in joint.items()}
+
+
+@pytest.mark.parametrize("lengths", [(5,), (2, 3), (1, 2, 2)])
+def test_forward_normaliser_equals_enumeration(lengths):
+    rng = np.random.default_rng(sum(lengths) * 7 + len(lengths))
+    A, pi0, mu, var = random_model(3, rng)
+    y = rng.normal(0, 1.5, sum(lengths))
+    starts = np.zeros(len(y), dtype=bool)
+    starts[np.cumsum((0,) + lengths[:-1])] = True
+    _, logz = H.forward(H.gaussian_loglik(y, mu, var), A, pi0, starts)
+    exact, _ = brute_force(y, starts, A, pi0, mu, var)
+    assert logz == pytest.approx(exact, abs=1e-9)
+
+
+def test_forward_survives_far_outliers():
+    # likelihoods that underflow exp() without the per-row scaling
+    rng = np.random.default_rng(3)
+    A, pi0, mu, var = random_model(3, rng)
+    y = np.array([0.0, 60.0, -45.0, 0.5])
+    starts = np.array([True, False, False, False])
+    _, logz = H.forward(H.gaussian_loglik(y, mu, var), A, pi0, starts)
+    exact, _ = brute_force(y, starts, A, pi0, mu, var)
+    assert np.isfinite(logz) and logz == pytest.approx(exact, rel=1e-9)
+
+
+def test_backward_sampling_draws_the_exact_posterior():
+    rng = np.random.default_rng(11)
+    A, pi0, mu, var = random_model(2, rng)
+    y = np.array([-0.4, 0.9, 0.2, 1.4])
+    starts = np.array([True, False, True, False])  # two sequences
+    exact_logz, post = brute_force(y, starts, A, pi0, mu, var)
+    alpha, _ = H.forward(H.gaussian_loglik(y, mu, var), A, pi0, starts)
+    n = 20000
+    counts = {}
+    for _ in range(n):
+        z = tuple(H.backward_sample(alpha, A, starts, rng))
+        counts[z] = counts.get(z, 0) + 1
+    tv = 0.5 * sum(abs(counts.get(z, 0) / n - p) for z, p in post.items())
+    assert tv < 0.02, f"total variation {tv:.3f} between FFBS draws and the exact posterior"
+
+
+def test_viterbi_is_the_most_probable_sequence():
+    rng = np.random.default_rng(5)
+    for _ in range(5):
+        A, pi0, mu, var = random_model(3, rng)
+        y = rng.normal(0, 1.5, 5)
+        starts = np.array([True, False, False, True, False])
+        _, post = brute_force(y, starts, A, pi0, mu, var)
+        best = max(post, key=post.get)
+        assert tuple(H.viterbi(H.gaussian_loglik(y, mu, var), A, pi0, starts)) == best
+
+
+def test_table_counts_have_the_crp_expectation():
+    rng = np.random.default_rng(0)
+    beta = np.array([0.5, 0.3, 0.2])
+    n = np.array([[40, 3, 0], [5, 60, 2], [0, 0, 1]])
+    alpha, kappa = 2.0, 10.0
+    draws = np.mean([H.sample_tables(n, alpha, beta, kappa, rng) for _ in range(4000)], axis=0)
+    conc = alpha * beta[None, :] + kappa * np.eye(3)
+    expected = np.array([[sum(c / (i + c) for i in range(m)) for m, c in zip(nr, cr)] for nr, cr in zip(n, conc)])
+    assert np.allclose(draws, expected, atol=0.08)
+    assert np.all(H.sample_tables(n, alpha, beta, kappa, rng) <= n)
+
+
+@pytest.mark.parametrize("means,sd,seed", [((-1.0, 0.0, 1.0), 0.3, 0), ((-2.0, -1.0, 0.0, 1.0, 2.0), 0.25, 1)])
+def test_recovers_known_segmentations(means, sd, seed):
+    y, z = generate(means, sd, 2500, np.random.default_rng(100 + seed))
+    cfg = H.HMMConfig(L=10, sweeps=120, burn_in=80)
+    res = H.fit([y], cfg, H.NIX2Prior.from_data(y, 0.02), seed=seed)
+    assert len(res.used_states()) == len(means)
+    assert agreement(res.z[0], z, len(means)) >= 0.95
+    assert np.allclose(np.sort(res.mu[np.unique(res.z[0])]), means, atol=0.1)
+
+
+def test_recovery_across_several_sequences():
+    rng = np.random.default_rng(7)
+    seqs, truth = zip(*[generate((-1.0, 0.0, 1.0), 0.3, n, rng) for n in (600, 900, 300, 700)])
+    res = H.fit(list(seqs), H.HMMConfig(L=8, sweeps=100, burn_in=60), H.NIX2Prior.from_data(np.concatenate(seqs), 0.02), seed=3)
+    assert [len(z) for z in res.z] == [600, 900, 300, 700]
+    assert agreement(np.concatenate(res.z), np.concatenate(truth), 3) >= 0.95
+
+
+def test_more_stickiness_gives_fewer_longer_segments():
+    # regimes that overlap: without stickiness the sampler flickers between them
+    y, _ = generate((-0.6, 0.0, 0.6), 0.5, 2000, np.random.default_rng(21))
+    prior = H.NIX2Prior.from_data(y, 0.02)
+    segs = {}
+    for kappa in (0.0, 200.0):
+        res = H.fit([y], H.HMMConfig(L=8, kappa=kappa, sweeps=80, burn_in=50), prior, seed=2)
+        segs[kappa] = n_segments(res.z[0])
+    assert segs[200.0] < 0.5 * segs[0.0], segs
+    assert 2000 / segs[200.0] > 40  # mean segment length
+
+
+def test_used_states_do_not_grow_with_the_truncation():
+    y, _ = generate((-1.0, 0.0, 1.0), 0.3, 2000, np.random.default_rng(31))
+    prior = H.NIX2Prior.from_data(y, 0.02)
+    for L in (5, 40):
+        res = H.fit([y], H.HMMConfig(L=L, sweeps=100, burn_in=60), prior, seed=4)
+        assert len(res.used_states()) == 3, L
+        assert res.n_sampled_states <= 5, (L, res.n_sampled_states)  # before merging duplicates
+
+
+def test_duplicate_states_are_merged_and_distinct_ones_kept():
+    rng = np.random.default_rng(0)
+    y = np.concatenate([rng.normal(0, 0.3, 300), rng.normal(0, 0.3, 300), rng.normal(2, 0.3, 300)])
+    z = np.repeat([0, 1, 2], 300)  # states 0 and 1 hold the same distribution
+    prior = H.NIX2Prior.from_data(y, 0.02)
+    merged = H.merge_indistinguishable(y, z, prior)
+    assert len(np.unique(merged)) == 2
+    assert len(np.unique(merged[:600])) == 1 and merged[0] != merged[-1]
+    # a split by noise level alone (same mean) is still one state
+    y2 = np.concatenate([rng.normal(0, 0.1, 300), rng.normal(0, 0.5, 300)])
+    assert len(np.unique(H.merge_indistinguishable(y2, np.repeat([0, 1], 300), prior))) == 1
+
+
+def test_seeded_and_resampled_concentrations():
+    y, z = generate((-1.0, 0.0, 1.0), 0.3, 1500, np.random.default_rng(41))
+    cfg = H.HMMConfig(L=8, sweeps=80, burn_in=50, resample_concentrations=True)
+    a = H.fit([y], cfg, seed=9)
+    b = H.fit([y], cfg, seed=9)
+    assert np.array_equal(a.z[0], b.z[0]) and np.array_equal(a.loglik, b.loglik)
+    assert agreement(a.z[0], z, 3) >= 0.95
+    alpha, kappa, gamma = np.array(a.concentrations).T
+    assert np.all(np.isfinite(alpha)) and np.all(alpha > 0) and np.all(kappa > 0) and np.all(gamma > 0)
+    assert not np.allclose(kappa, kappa[0])  # they move
+    c = H.fit([y], cfg, seed=10)
+    assert not np.array_equal(a.loglik, c.loglik)
+
+
+def test_bad_input_is_refused():
+    with pytest.raises(ValueError, match="NaN"):
+        H.fit([np.array([0.0, np.nan, 1.0])])
+    with pytest.raises(ValueError, match="non-empty"):
+        H.fit([np.array([])])
+    with pytest.raises(ValueError, match="burn_in"):
+        H.fit([np.zeros(10)], H.HMMConfig(sweeps=5, burn_in=5))
+    with pytest.raises(ValueError, match="truncation"):
+        H.fit([np.zeros(10)], H.HMMConfig(L=0))
+
+
+def test_tiny_and_constant_sequences():
+    res = H.fit([np.array([0.1]), np.array([0.2, 0.2])], H.HMMConfig(L=4, sweeps=10, burn_in=5))
+    assert [len(z) for z in res.z] == [1, 2]
+    res = H.fit([np.zeros(50)], H.HMMConfig(L=4, sweeps=10, burn_in=5))
+    assert len(res.used_states()) == 1

@@ -1,0 +1,64 @@
+"""tracenet label DRIVES... --out DIR: partial affordance labels from the drives' own trajectories.
+
+Angular speed (or curvature) per drive, spatial synchronisation of all drives by position and
+heading, a sticky HDP-HMM segmentation of the synchronised statistic, states -> straight / left /
+right, and each frame labelled from its drive's future poses within --max-distance (docs/labels.md).
+"""
+HELP = "infer partial affordance labels from drives (sticky HDP-HMM segmentation)"
+DESCRIPTION = __doc__.split("\n\n", 1)[1].strip()
+
+
+def add_arguments(p):
+    p.add_argument("drives", nargs="+", metavar="DRIVE", help="drive log folders (several runs of the route)")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder (labels-index.json, <name>/labels.jsonl, figures)")
+    p.add_argument("--max-distance", type=float, default=15.0, help="projection distance for labels, metres (default 15)")
+    p.add_argument("--feature", choices=("angular_speed", "curvature"), default="angular_speed",
+                   help="segmentation feature: angular speed dtheta/dt or curvature dtheta/ds (default angular_speed)")
+    p.add_argument("--states", type=int, default=10, metavar="L", help="HDP-HMM truncation level (default 10)")
+    p.add_argument("--seed", type=int, default=0, help="sampler seed (default 0)")
+    p.add_argument("--sweeps", type=int, default=200, help="Gibbs sweeps (default 200)")
+    p.add_argument("--burn-in", type=int, default=None, help="sweeps before samples are kept (default: half)")
+    p.add_argument("--kappa", type=float, default=50.0, help="stickiness (default 50)")
+    p.add_argument("--alpha", type=float, default=1.0, help="transition concentration (default 1)")
+    p.add_argument("--gamma", type=float, default=1.0, help="top-level concentration (default 1)")
+    p.add_argument("--resample-concentrations", action="store_true",
+                   help="resample alpha+kappa, rho and gamma under vague priors")
+    p.add_argument("--straight-below", type=float, default=None,
+                   help="states with |mean| below this are straight (default 0.06 rad/s, or 0.03 1/m for curvature)")
+    p.add_argument("--window", type=float, default=1.0, help="yaw differencing window, metres of travel (default 1)")
+    p.add_argument("--overlays", type=int, default=6, help="overlay frames to draw (default 6; 0: none)")
+    p.add_argument("--no-figures", action="store_true", help="skip the top view and the overlays")
+    p.add_argument("--quiet", action="store_true", help="print only warnings and the summary")
+
+
+def run(args) -> int:
+    from dataclasses import replace
+
+    from train.labels.features import FeatureParams
+    from train.labels.hdphmm import HMMConfig
+    from train.labels.pipeline import LabelParams, label_drives
+
+    if args.max_distance <= 0:
+        raise ValueError(f"--max-distance must be positive, got {args.max_distance}")
+    if args.states < 1:
+        raise ValueError(f"--states must be at least 1, got {args.states}")
+    if args.sweeps < 2:
+        raise ValueError(f"--sweeps must be at least 2, got {args.sweeps}")
+    burn = args.sweeps // 2 if args.burn_in is None else args.burn_in
+    if not 0 <= burn < args.sweeps:
+        raise ValueError(f"--burn-in must be in [0, --sweeps), got {burn}")
+    params = LabelParams(
+        max_distance=args.max_distance,
+        features=replace(FeatureParams(), feature=args.feature, window_m=args.window),
+        hmm=replace(HMMConfig(), L=args.states, sweeps=args.sweeps, burn_in=burn, kappa=args.kappa,
+                    alpha=args.alpha, gamma=args.gamma, resample_concentrations=args.resample_concentrations),
+        straight_below=args.straight_below, seed=args.seed)
+
+    def log(msg):
+        if not args.quiet or msg.startswith(("warning", "label quality", "  ", "wrote")):
+            print(msg, flush=True)
+
+    report = label_drives(args.drives, args.out, params, log=log, figures=not args.no_figures,
+                          overlays=args.overlays)
+    print(f"labelled {report['labelled']}/{report['frames']} frames of {len(report['drives'])} drive(s) -> {args.out}")
+    return 0

@@ -1,0 +1,133 @@
+"""Label files: OUT/labels-index.json and OUT/<name>/labels.jsonl (format: docs/labels.md).
+
+The index is written last, so an index on disk means every labels.jsonl it names is complete;
+every file goes through a temporary name and os.replace (runtime.drivelog.atomic_write_text).
+"""
+from __future__ import annotations
+
+import json
+import math
+import re
+from pathlib import Path
+
+from runtime.drivelog import atomic_write_text
+from runtime.errors import TraceNetError
+
+from .actions import CLASSES
+
+INDEX_NAME = "labels-index.json"
+LABEL_KEYS = ("frame", "t", "image", "direction", "u", "v", "distance_m", "state")
+DRIVE_KEYS = ("name", "drive", "labels", "frames", "labelled")
+
+
+class LabelFileError(TraceNetError):
+    def __init__(self, path, message, line=None):
+        where = f"{path}:{line}" if line is not None else str(path)
+        super().__init__(f"{where}: {message}")
+
+
+def safe_name(name: str) -> str:
+    """A folder name from a drive name (letters, digits, . _ - only)."""
+    s = re.sub(r"[^A-Za-z0-9._-]+", "_", str(name)).strip("._") or "drive"
+    return s
+
+
+def unique_names(names):
+    seen, out = {}, []
+    for n in names:
+        base = safe_name(n)
+        k = seen.get(base, 0)
+        seen[base] = k + 1
+        out.append(base if k == 0 else f"{base}_{k + 1}")
+    return out
+
+
+def write_labels(out_dir, version: str, params: dict, seed: int, drives):
+    """Write every drive's labels, then the index.
+
+    drives: list of dicts {"name", "drive" (path), "frames" (int), "labels" (list of label dicts)}.
+    Returns the index path.
+    """
+    out_dir = Path(out_dir)
+    entries = []
+    for name, d in zip(unique_names([d["name"] for d in drives]), drives):
+        rel = f"{name}/labels.jsonl"
+        lines = []
+        for lab in d["labels"]:
+            missing = [k for k in LABEL_KEYS if k not in lab]
+            if missing:
+                raise ValueError(f"label for frame {lab.get('frame')} lacks {', '.join(missing)}")
+            lines.append(json.dumps({k: lab[k] for k in LABEL_KEYS}))
+        atomic_write_text(out_dir / rel, "".join(x + "\n" for x in lines))
+        entries.append({"name": name, "drive": str(Path(d["drive"]).resolve()), "labels": rel,
+                        "frames": int(d["frames"]), "labelled": len(d["labels"])})
+    index = {"version": version, "params": params, "seed": int(seed), "drives": entries}
+    path = out_dir / INDEX_NAME
+    atomic_write_text(path, json.dumps(index, indent=1) + "\n")
+    return path
+
+
+def read_index(index_path) -> dict:
+    path = Path(index_path)
+    if path.is_dir():
+        path = path / INDEX_NAME
+    if not path.is_file():
+        raise LabelFileError(path, "missing label index")
+    try:
+        index = json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise LabelFileError(path, f"invalid JSON: {e.msg}", e.lineno) from None
+    for key in ("version", "params", "seed", "drives"):
+        if not isinstance(index, dict) or key not in index:
+            raise LabelFileError(path, f"missing key '{key}'")
+    if not isinstance(index["drives"], list):
+        raise LabelFileError(path, "'drives' must be a list")
+    for i, d in enumerate(index["drives"]):
+        for key in DRIVE_KEYS:
+            if not isinstance(d, dict) or key not in d:
+                raise LabelFileError(path, f"drives[{i}] lacks '{key}'")
+    return index
+
+
+def _check_label(lab, path, n):
+    if not isinstance(lab, dict):
+        raise LabelFileError(path, "expected a JSON object", n)
+    for key in LABEL_KEYS:
+        if key not in lab:
+            raise LabelFileError(path, f"missing key '{key}'", n)
+    if lab["direction"] not in CLASSES:
+        raise LabelFileError(path, f"direction '{lab['direction']}' is not one of {', '.join(CLASSES)}", n)
+    for key in ("t", "u", "v", "distance_m"):
+        if not isinstance(lab[key], (int, float)) or not math.isfinite(lab[key]):
+            raise LabelFileError(path, f"'{key}' must be a finite number", n)
+    if not isinstance(lab["frame"], int) or lab["frame"] < 0:
+        raise LabelFileError(path, "'frame' must be a non-negative integer", n)
+
+
+def read_drive_labels(path):
+    path = Path(path)
+    if not path.is_file():
+        raise LabelFileError(path, "missing labels file")
+    out, last = [], -1
+    with open(path) as f:
+        for n, raw in enumerate(f, start=1):
+            if not raw.strip():
+                continue
+            try:
+                lab = json.loads(raw)
+            except json.JSONDecodeError as e:
+                raise LabelFileError(path, f"invalid JSON: {e.msg}", n) from None
+            _check_label(lab, path, n)
+            if lab["frame"] <= last:
+                raise LabelFileError(path, f"frame {lab['frame']} is not after frame {last}", n)
+            last = lab["frame"]
+            out.append(lab)
+    return out
+
+
+def read_labels(index_path):
+    """[(absolute drive path, [label dict, ...]), ...] in the index's order (for the trainer)."""
+    path = Path(index_path)
+    root = path if path.is_dir() else path.parent
+    index = read_index(path)
+    return [(d["drive"], read_drive_labels(root / d["labels"])) for d in index["drives"]]

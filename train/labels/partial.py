@@ -1,0 +1,117 @@
+"""Partial affordance labels of one drive's frames from its own segmented future (paper 3.1.2).
+
+For a frame at base pose (p, q) the same drive's future track samples are walked until the
+first one farther than `max_distance` (straight line) from p; that stretch is the window.
+- If the window holds turning samples, the nearest turn decides: direction = its class; the
+  turn's samples (its whole run of that class, counting those within max_distance of p, as
+  the truth does) are projected, and the attention centre is the centroid of the projections
+  that land inside the image in front of the camera; distance = straight-line distance to the
+  turn sample whose projection is nearest that centre, 0 when the frame is already on the turn.
+- Otherwise direction = straight; the centre is the projection of the point of the path at
+  exactly max_distance, the distance is max_distance.
+Frames left unlabelled, with the reason counted: no pose at the frame time, in a break of the
+poses, the turn projects nowhere in the image, the straight point projects nowhere, or the
+drive ends (or breaks) before max_distance with no turn in sight (nothing known to be ahead).
+"""
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass
+
+import numpy as np
+
+from .actions import CLASSES, STRAIGHT
+
+REASONS = ("no pose", "in a break", "turn not visible", "straight not visible", "short horizon")
+
+
+@dataclass
+class TrackLabels:
+    """A track with the class and HMM state of every sample."""
+
+    t: np.ndarray
+    p: np.ndarray
+    cls: np.ndarray
+    state: np.ndarray
+
+
+def _window_end(p, j0, pos, max_distance):
+    """(first index >= j0 farther than max_distance from pos or None, distances from j0 to there)."""
+    n = len(p)
+    block = 128
+    a = j0
+    parts = []
+    while a < n:
+        b = min(n, a + block)
+        d = np.linalg.norm(p[a:b] - pos, axis=1)
+        parts.append(d)
+        far = np.nonzero(d > max_distance)[0]
+        if len(far):
+            return a + int(far[0]), np.concatenate(parts)[: a + int(far[0]) - j0 + 1]
+        a = b
+        block *= 2
+    return None, np.concatenate(parts) if parts else np.zeros(0)
+
+
+def label_one(track: TrackLabels, camera, t_f, p_f, q_f, max_distance: float):
+    """(label dict or None, reason or None, detail for drawing) for one frame on one track."""
+    j0 = min(int(np.searchsorted(track.t, t_f)), len(track.t) - 1)
+    end, d = _window_end(track.p, j0, p_f, max_distance)
+    stop = end if end is not None else len(track.t)
+    cls = track.cls
+    turning = np.nonzero(cls[j0:stop] != STRAIGHT)[0]
+    detail = {"window": np.arange(j0, stop), "used": None}
+    if len(turning):
+        k = j0 + int(turning[0])
+        c = int(cls[k])
+        off = np.nonzero(cls[k:] != c)[0]
+        seg = np.arange(k, k + (int(off[0]) if len(off) else len(cls) - k))
+        dseg = np.linalg.norm(track.p[seg] - p_f, axis=1)
+        seg, dseg = seg[dseg <= max_distance], dseg[dseg <= max_distance]
+        uv, ok = camera.project_world(track.p[seg], p_f, q_f)
+        if not ok.any():
+            return None, "turn not visible", detail
+        centre = uv[ok].mean(axis=0)
+        nearest = int(np.argmin(np.linalg.norm(uv[ok] - centre, axis=1)))
+        j_now = j0 if j0 == 0 or abs(track.t[j0] - t_f) <= abs(track.t[j0 - 1] - t_f) else j0 - 1
+        dist = 0.0 if cls[j_now] == c else float(dseg[ok][nearest])
+        detail["used"] = seg[ok]
+        return ({"direction": CLASSES[c], "u": float(centre[0]), "v": float(centre[1]),
+                 "distance_m": dist, "state": int(track.state[k])}, None, detail)
+    if end is None:
+        return None, "short horizon", detail
+    # the path point at exactly max_distance, between samples end-1 and end
+    d0, d1 = float(d[-2]) if len(d) > 1 else 0.0, float(d[-1])
+    a = 0.0 if d1 <= d0 else float(np.clip((max_distance - d0) / (d1 - d0), 0.0, 1.0))
+    target = track.p[end - 1] + a * (track.p[end] - track.p[end - 1]) if end > 0 else track.p[end]
+    uv, ok = camera.project_world(target[None, :], p_f, q_f)
+    if not ok[0]:
+        return None, "straight not visible", detail
+    detail["target"] = target
+    j_now = j0
+    return ({"direction": "straight", "u": float(uv[0, 0]), "v": float(uv[0, 1]),
+             "distance_m": float(np.linalg.norm(target - p_f)), "state": int(track.state[j_now])}, None, detail)
+
+
+def label_drive(tracks, camera, frame_times, frame_p, frame_q, frame_valid, max_distance: float):
+    """Labels for every frame of one drive: (list of label dicts with frame and t, Counter of reasons).
+
+    tracks: the drive's TrackLabels, in time order.
+    """
+    reasons = Counter()
+    labels = []
+    spans = np.array([(tr.t[0], tr.t[-1]) for tr in tracks]) if tracks else np.zeros((0, 2))
+    for f, t_f in enumerate(frame_times):
+        if not frame_valid[f]:
+            reasons["no pose"] += 1
+            continue
+        inside = np.nonzero((spans[:, 0] <= t_f) & (spans[:, 1] >= t_f))[0] if len(spans) else []
+        if len(inside) == 0:
+            reasons["in a break"] += 1
+            continue
+        label, reason, _ = label_one(tracks[int(inside[0])], camera, t_f, frame_p[f], frame_q[f], max_distance)
+        if label is None:
+            reasons[reason] += 1
+            continue
+        labels.append({"frame": f, "t": float(t_f), **label})
+    return labels, reasons

@@ -1,0 +1,242 @@
+"""Drives -> partial labels: features, synchronisation, sticky HDP-HMM, states -> actions, labels.
+
+`segment(tracks, params)` is the array-level core (also what the bench times);
+`label_drives(paths, out_dir, params)` reads drive logs, writes labels, figures and a report.
+"""
+from __future__ import annotations
+
+import json
+import time
+from collections import Counter
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from runtime.errors import TraceNetError
+
+from . import hdphmm
+from .actions import CLASSES, DEFAULT_STRAIGHT_BELOW, classify_states, describe
+from .features import FeatureParams, drive_tracks
+from .partial import TrackLabels, label_drive
+from .sync import SyncParams, consensus_path, synchronise
+
+UNITS = {"angular_speed": "rad/s", "curvature": "1/m"}
+
+
+@dataclass
+class LabelParams:
+    max_distance: float = 15.0
+    features: FeatureParams = field(default_factory=FeatureParams)
+    sync: SyncParams = field(default_factory=SyncParams)
+    hmm: hdphmm.HMMConfig = field(default_factory=hdphmm.HMMConfig)
+    noise_fraction: float = 0.02  # prior emission variance as a fraction of the data's variance
+    straight_below: float | None = None  # |state mean| under this is straight; None: per feature
+    stage_ratio: float = 0.5  # turn-in/out stages weaker than this x the turn's state are straight
+    path: str = "consensus"  # "consensus": the own future path moved onto the drives' mean line; "own": as driven
+    min_turn_deg: float = 20.0  # turning runs that turn the heading less are straight (clean_turns)
+    seed: int = 0
+
+    def straight_threshold(self) -> float:
+        if self.straight_below is not None:
+            return self.straight_below
+        return DEFAULT_STRAIGHT_BELOW[self.features.feature]
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["straight_below"] = self.straight_threshold()
+        return d
+
+
+@dataclass
+class Segmentation:
+    reference: object  # sync.Reference
+    track_nodes: list  # node index per sample, per track
+    node_state: np.ndarray  # (N,) HMM state of each reference node
+    node_class: np.ndarray  # (N,) class index of each node
+    states: list  # actions.StateInfo, by mean
+    hmm: hdphmm.HMMResult
+    seconds_sync: float
+    seconds_hmm: float
+
+
+def _say(log, msg):
+    if log is not None:
+        log(msg)
+
+
+def segment(tracks, params: LabelParams = LabelParams(), log=print) -> Segmentation:
+    """Synchronise tracks onto a reference and segment its chains with the sticky HDP-HMM."""
+    t0 = time.perf_counter()
+    ref, track_nodes = synchronise(tracks, params.sync)
+    t1 = time.perf_counter()
+    chains = ref.chains()
+    _say(log, f"reference: {len(ref)} nodes in {len(chains)} chains, "
+              f"{np.mean(ref.drives):.1f} drives per node on average ({t1 - t0:.1f} s)")
+    sequences = [ref.feature[c] for c in chains]
+    y = np.concatenate(sequences)
+    prior = hdphmm.NIX2Prior.from_data(y, params.noise_fraction)
+    every = max(1, params.hmm.sweeps // 8)
+
+    def progress(sweep, n, ll, used):
+        if sweep % every == 0 or sweep == n:
+            _say(log, f"  HDP-HMM sweep {sweep}/{n}: log-likelihood {ll:.1f}, {used} states in use")
+
+    result = hdphmm.fit(sequences, params.hmm, prior, seed=params.seed, progress=progress)
+    t2 = time.perf_counter()
+    node_state = np.empty(len(ref), dtype=np.int64)
+    for c, z in zip(chains, result.z):
+        node_state[c] = z
+    states, cls_of = classify_states(ref.feature, node_state, params.straight_threshold())
+    node_class = np.array([cls_of[int(s)] for s in node_state], dtype=np.int64)
+    _say(log, f"HDP-HMM: {result.sweeps} sweeps in {t2 - t1:.1f} s ({result.sweeps_per_s:.1f} sweeps/s), "
+              f"{result.n_sampled_states} states sampled, {len(states)} after merging duplicates")
+    for line in describe(states, UNITS[params.features.feature]):
+        _say(log, line)
+    return Segmentation(ref, track_nodes, node_state, node_class, states, result, t1 - t0, t2 - t1)
+
+
+def track_labels(tracks, seg: Segmentation, params: "LabelParams"):
+    """TrackLabels (class and state per sample) for each track, turns cleaned (clean_turns)."""
+    mean_of = {s.state: s.mean for s in seg.states}
+    out = []
+    for tr, nodes in zip(tracks, seg.track_nodes):
+        state = seg.node_state[nodes]
+        strength = np.abs(np.array([mean_of[int(k)] for k in state])) if len(state) else np.zeros(0)
+        cls = clean_turns(seg.node_class[nodes], strength, tr.yaw, params.stage_ratio,
+                          np.radians(params.min_turn_deg), max(1, int(round(1.5 / params.features.ds))))
+        p = consensus_path(tr, nodes, seg.reference) if params.path == "consensus" else tr.p
+        out.append(TrackLabels(tr.t, p, cls, state))
+    return out
+
+
+def _runs(x):
+    """(start, stop, value) of the runs of equal values in x."""
+    cut = np.nonzero(np.diff(x))[0] + 1
+    starts = np.concatenate([[0], cut])
+    stops = np.concatenate([cut, [len(x)]])
+    return [(int(a), int(b), int(x[a])) for a, b in zip(starts, stops)]
+
+
+def clean_turns(cls, strength, yaw, stage_ratio: float, min_turn_rad: float, gap_samples: int):
+    """Per-sample classes of one track, made into turns that a road has.
+
+    1. Straight gaps shorter than gap_samples between two runs of the same turn join the turn.
+    2. Turn-in / turn-out stages: at both ends of a turning run, samples whose state's |mean|
+       is below stage_ratio times the run's strongest become straight.  A driver who keeps
+       to one side swings across before a turn; that swerve is a weakly-turning state next to
+       the turn (the paper's 5-state result), not part of the road's turning arc.  A run made
+       of weak states only (a sweeping bend) keeps all of them.
+    3. Runs that turn the heading by less than min_turn_rad (a kink, a swerve, a noisy node)
+       become straight: no single node's median angular speed may become "the nearest turn"
+       of every frame 15 m before it.
+    """
+    cls = np.asarray(cls).copy()
+    if len(cls) == 0:
+        return cls
+    runs = _runs(cls)
+    for i in range(1, len(runs) - 1):
+        a, b, v = runs[i]
+        if v == 0 and b - a < gap_samples and runs[i - 1][2] == runs[i + 1][2] != 0:
+            cls[a:b] = runs[i - 1][2]
+    for a, b, v in _runs(cls):
+        if v == 0:
+            continue
+        core = np.nonzero(strength[a:b] >= stage_ratio * strength[a:b].max())[0]
+        c0, c1 = a + int(core[0]), a + int(core[-1]) + 1
+        cls[a:c0] = 0
+        cls[c1:b] = 0
+        turned = abs(yaw[min(c1, len(yaw) - 1)] - yaw[max(c0 - 1, 0)])
+        if turned < min_turn_rad:
+            cls[c0:c1] = 0
+    return cls
+
+
+def label_drives(drive_paths, out_dir, params: LabelParams = LabelParams(), log=print,
+                 figures: bool = True, overlays: int = 6):
+    """The whole of `tracenet label`. Returns a summary dict (also written to labels-report.json)."""
+    from runtime.drivelog import atomic_write_text, read_drive
+    from tracenet import __version__
+
+    from . import figures as figs
+    from .labelset import write_labels
+    from .quality import compare, format_summary, summarise
+
+    if not drive_paths:
+        raise TraceNetError("no drive logs given")
+    out_dir = Path(out_dir)
+    drives = []
+    for i, path in enumerate(drive_paths):
+        d = read_drive(path)
+        drives.append(d)
+        _say(log, f"[{i + 1}/{len(drive_paths)}] read {d.root}: {len(d)} frames, {len(d.poses)} poses")
+    if len(drives) == 1:
+        _say(log, "warning: only one drive: the angular speed is that drive's own, with no averaging across drives")
+
+    tracks, per_drive = [], []
+    for i, d in enumerate(drives):
+        trs, breaks = drive_tracks(i, d.poses.t, d.poses.p, d.poses.q, params.features, name=str(d.root))
+        for b in breaks:
+            _say(log, f"warning: {d.name}: pose {b.kind} at t={b.time:.2f} s ({b.detail}); the drive is split there")
+        if not trs:
+            _say(log, f"warning: {d.name}: no piece of at least {params.features.min_piece_m} m of travel; "
+                      f"its frames stay unlabelled")
+        tracks.extend(trs)
+        per_drive.append(trs)
+    if not tracks:
+        raise TraceNetError(f"no drive has a usable track: each needs at least {params.features.min_piece_m} m of "
+                            f"unbroken travel ({len(drives)} drive(s) given)")
+    _say(log, f"features: {sum(len(t) for t in tracks)} track samples every {params.features.ds} m "
+              f"({params.features.feature}) from {len(tracks)} pieces")
+
+    seg = segment(tracks, params, log)
+    tls = track_labels(tracks, seg, params)
+    by_drive = {}
+    for tr, tl in zip(tracks, tls):
+        by_drive.setdefault(tr.drive, []).append(tl)
+
+    results, reasons_all, quality_rows = [], Counter(), []
+    for i, d in enumerate(drives):
+        p, q, valid = d.frame_poses()
+        labels, reasons = label_drive(by_drive.get(i, []), d.camera, d.frame_times, p, q, valid, params.max_distance)
+        for lab in labels:
+            lab["image"] = d.frame_paths[lab["frame"]]
+        reasons_all.update(reasons)
+        counts = Counter(lab["direction"] for lab in labels)
+        _say(log, f"labels {d.name}: {len(labels)}/{len(d)} frames ("
+                  + ", ".join(f"{c} {counts.get(c, 0)}" for c in CLASSES) + ")"
+                  + (("; unlabelled: " + ", ".join(f"{k} {v}" for k, v in reasons.items())) if reasons else ""))
+        results.append({"name": d.name, "drive": str(d.root), "frames": len(d), "labels": labels,
+                        "reasons": dict(reasons)})
+        if d.truth is not None:
+            quality_rows.extend(compare(labels, d.truth, len(d)))
+
+    index_path = write_labels(out_dir, __version__, params.to_dict(), params.seed, results)
+    _say(log, f"wrote {index_path}")
+    report = {
+        "version": __version__,
+        "states": [asdict(s) | {"class": CLASSES[s.cls]} for s in seg.states],
+        "hmm": {"sweeps": seg.hmm.sweeps, "sweeps_per_s": seg.hmm.sweeps_per_s,
+                "sampled_states": seg.hmm.n_sampled_states, "best_sweep": seg.hmm.best_sweep,
+                "alpha": seg.hmm.alpha, "gamma": seg.hmm.gamma, "kappa": seg.hmm.kappa},
+        "reference": {"nodes": len(seg.reference), "chains": len(seg.reference.chains())},
+        "seconds": {"sync": seg.seconds_sync, "hmm": seg.seconds_hmm},
+        "frames": sum(r["frames"] for r in results),
+        "labelled": sum(len(r["labels"]) for r in results),
+        "unlabelled": dict(reasons_all),
+        "drives": [{k: r[k] for k in ("name", "drive", "frames", "reasons")} | {"labelled": len(r["labels"])}
+                   for r in results],
+    }
+    if quality_rows:
+        summary = summarise(quality_rows)
+        report["quality"] = summary
+        for line in format_summary(summary):
+            _say(log, line)
+    atomic_write_text(out_dir / "labels-report.json", json.dumps(report, indent=1, default=float) + "\n")
+    if figures:
+        top = figs.top_view(tracks, tls, out_dir / "route-classes.png")
+        _say(log, f"wrote {top}")
+        written = figs.overlays(drives, by_drive, results, params.max_distance, out_dir / "overlays", overlays)
+        if written:
+            _say(log, f"wrote {len(written)} overlay frames under {out_dir / 'overlays'}")
+    return report
