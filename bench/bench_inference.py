@@ -15,6 +15,10 @@ process) through the runtime's own runtime.inference.ModelSession on a 628x314 B
 on a shared machine spreads over all of them; the table gives the median and p90 of all timed
 frames pooled and the ratio to vgg16 measured in the same run.  GMAC are counted with forward
 hooks on the Conv2d layers of TraceNet.infer at 314x628 (multiply-accumulates, not FLOPs).
+
+On a shared machine the wall clock of a pinned process includes the time slices other jobs
+take on that core; the process's CPU time per frame (time.process_time) does not, so the 1-core
+columns give both and the targets are judged on CPU time (what a dedicated core would need).
 """
 from __future__ import annotations
 
@@ -66,15 +70,16 @@ def child(spec: dict) -> dict:
 
         for _ in range(2):
             run()
-    times = []
+    times, cpu = [], []
     deadline = time.perf_counter() + spec["max_s"]
     for _ in range(spec["repeats"]):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         run()
         times.append(1e3 * (time.perf_counter() - t0))
+        cpu.append(1e3 * (time.process_time() - c0))
         if time.perf_counter() > deadline and len(times) >= 3:
             break
-    return {"ms": times, "rss_mb": peak_rss_mb(), "torch_loaded": "torch" in sys.modules,
+    return {"ms": times, "cpu_ms": cpu, "rss_mb": peak_rss_mb(), "torch_loaded": "torch" in sys.modules,
             "cores": sorted(os.sched_getaffinity(0))}
 
 
@@ -102,10 +107,10 @@ def _ab(spec, frame) -> dict:
     ta, tb = [], []
     for _ in range(spec["repeats"]):
         for sess, times in ((a, ta), (b, tb)):
-            t0 = time.perf_counter()
+            c0 = time.process_time()
             sess.run(frame)
-            times.append(1e3 * (time.perf_counter() - t0))
-    return {"ms": ta, "ms_b": tb, "rss_mb": peak_rss_mb(), "torch_loaded": "torch" in sys.modules,
+            times.append(1e3 * (time.process_time() - c0))
+    return {"ms": ta, "ms_b": tb, "cpu_ms": [], "rss_mb": peak_rss_mb(), "torch_loaded": "torch" in sys.modules,
             "cores": sorted(os.sched_getaffinity(0))}
 
 
@@ -214,7 +219,7 @@ def measure(args) -> tuple:
     u8, fl = (files.get((*LIGHT[0], "fp32", lay)) for lay in ("NHWC-uint8", "NCHW-float"))
     if u8 and fl:
         cases.append((("preprocessing", "ab"), {"engine": "ab", "path": str(u8), "path_b": str(fl), "threads": 1}))
-    samples = {key: {"ms": [], "ms_b": [], "rss_mb": 0.0, "torch_loaded": False} for key, _ in cases}
+    samples = {key: {"ms": [], "ms_b": [], "cpu_ms": [], "rss_mb": 0.0, "torch_loaded": False} for key, _ in cases}
     loads = [os.getloadavg()[0]]
     for r in range(args.rounds):
         for key, spec in cases:
@@ -225,6 +230,7 @@ def measure(args) -> tuple:
             s = samples[key]
             s["ms"] += out["ms"]
             s["ms_b"] += out.get("ms_b", [])
+            s["cpu_ms"] += out["cpu_ms"]
             s["rss_mb"] = max(s["rss_mb"], out["rss_mb"])
             s["torch_loaded"] |= out["torch_loaded"]
             print(f"round {r + 1}/{args.rounds} {key}: median {percentile(out['ms'], 50):.1f} ms "
@@ -253,69 +259,79 @@ def render(samples, gmac, loads, command) -> str:
     import onnxruntime
     import torch
 
-    def stat(key):
+    def stat(*key):
         s = samples.get(key)
-        return (percentile(s["ms"], 50), percentile(s["ms"], 90), s["rss_mb"], len(s["ms"])) if s and s["ms"] else None
+        if not s or not s["ms"]:
+            return None
+        return {"wall": percentile(s["ms"], 50), "wall90": percentile(s["ms"], 90), "cpu": percentile(s["cpu_ms"], 50),
+                "cpu90": percentile(s["cpu_ms"], 90), "rss": s["rss_mb"], "n": len(s["ms"])}
 
-    base = {t: stat(("vgg16", 1.0, "fp32", "NHWC-uint8", "onnxruntime", t)) for t in (1, 2)}
-    lines = ["| model | GMAC | engine | precision | 1 core: median / p90 ms | fps | x vs vgg16 | "
-             "2 threads: median / p90 ms | x vs vgg16 | peak RSS MB | frames |",
+    lines = ["| model | GMAC | engine | precision | 1 core: CPU ms/frame median / p90 | fps (CPU) | x vs vgg16 (CPU) "
+             "| 1 core: wall median / p90 ms | 2 threads: wall median / p90 ms | peak RSS MB | frames |",
              "|---|---|---|---|---|---|---|---|---|---|---|"]
-    order = [BASELINE] + LIGHT
-    for backbone, width in order:
+    for backbone, width in [BASELINE] + LIGHT:
         if (backbone, width) not in gmac:
             continue
         for engine, precision, lay in (("onnxruntime", "fp32", "NHWC-uint8"), ("onnxruntime", "int8", "NHWC-uint8"),
                                        ("torch", "fp32", "NCHW-float")):
-            one = stat((backbone, width, precision, lay, engine, 1))
-            two = stat((backbone, width, precision, lay, engine, 2))
+            one, two = (stat(backbone, width, precision, lay, engine, t) for t in (1, 2))
             if not one:
                 continue
-            ref1 = base[1] if engine == "onnxruntime" else stat(("vgg16", 1.0, "fp32", "NCHW-float", "torch", 1))
-            ref2 = base[2] if engine == "onnxruntime" else stat(("vgg16", 1.0, "fp32", "NCHW-float", "torch", 2))
-            x1 = f"{ref1[0] / one[0]:.0f}x" if ref1 and backbone != "vgg16" else "1x"
-            x2 = f"{ref2[0] / two[0]:.0f}x" if ref2 and two and backbone != "vgg16" else "1x"
-            two_s = f"{two[0]:.1f} / {two[1]:.1f}" if two else "-"
+            ref = stat("vgg16", 1.0, "fp32", lay, engine, 1)
+            ratio = f"{ref['cpu'] / one['cpu']:.0f}x" if ref and backbone != "vgg16" else "1x"
+            two_s = f"{two['wall']:.1f} / {two['wall90']:.1f}" if two else "-"
             lines.append(f"| {backbone} x{width:g} | {gmac[(backbone, width)]:.2f} | "
                          f"{'ONNX Runtime' if engine == 'onnxruntime' else 'torch eager'} | {precision} | "
-                         f"{one[0]:.1f} / {one[1]:.1f} | {1e3 / one[0]:.0f} | {x1} | {two_s} | {x2} | "
-                         f"{max(one[2], two[2] if two else 0):.0f} | {one[3]} |")
-    # the folded preprocessing: the same net, fed by the runtime either way, runs alternating
+                         f"{one['cpu']:.1f} / {one['cpu90']:.1f} | {1e3 / one['cpu']:.0f} | {ratio} | "
+                         f"{one['wall']:.1f} / {one['wall90']:.1f} | {two_s} | "
+                         f"{max(one['rss'], two['rss'] if two else 0):.0f} | {one['n']} |")
     pre = ""
     ab = samples.get(("preprocessing", "ab"))
     if ab and ab["ms"]:
         u8, fl = percentile(ab["ms"], 50), percentile(ab["ms_b"], 50)
-        pre = (f"\nPreprocessing in the graph (mobilenetv2 x1, fp32, 1 core, ModelSession.run from the BGR frame, "
-               f"the two files alternating in one process, {len(ab['ms'])} frames each): NHWC-uint8 BGR input "
-               f"{u8:.1f} ms vs NCHW-float input with the runtime's numpy preprocessing {fl:.1f} ms: "
-               f"{fl - u8:+.1f} ms per frame ({100 * (fl - u8) / fl:+.0f} %) for the folded graph.\n")
-    f_u8 = stat((*LIGHT[0], "fp32", "NHWC-uint8", "onnxruntime", 1))
-    light1 = stat((*LIGHT[0], "int8", "NHWC-uint8", "onnxruntime", 1))
-    light1_fp = f_u8
+        pre = (f"\nPreprocessing in the graph (mobilenetv2 x1 fp32, 1 core, CPU ms of ModelSession.run from the BGR "
+               f"frame, the two files alternating in one process, {len(ab['ms'])} frames each): NHWC-uint8 BGR input "
+               f"{u8:.1f} ms vs NCHW-float input + the runtime's numpy preprocessing {fl:.1f} ms: the folded graph "
+               f"saves {fl - u8:.1f} ms per frame ({100 * (fl - u8) / fl:.0f} %).\n")
+    base = stat("vgg16", 1.0, "fp32", "NHWC-uint8", "onnxruntime", 1)
+    fp, q = (stat(*LIGHT[0], p, "NHWC-uint8", "onnxruntime", 1) for p in ("fp32", "int8"))
     checks = []
-    if light1_fp and base[1]:
-        best = min(x for x in (light1, light1_fp) if x)
-        checks.append(f"- light model (mobilenetv2 x1) >= 50 fps on one core: fp32 {1e3 / light1_fp[0]:.0f} fps"
-                      + (f", int8 {1e3 / light1[0]:.0f} fps" if light1 else "")
-                      + f" -> {'met' if best[0] <= 20.0 else 'NOT met'} (median {best[0]:.1f} ms, target <= 20 ms)")
-        checks.append(f"- >= 50x faster than vgg16 in the same run (1 core, ONNX Runtime): fp32 "
-                      f"{base[1][0] / light1_fp[0]:.0f}x" + (f", int8 {base[1][0] / light1[0]:.0f}x" if light1 else "")
-                      + f" -> {'met' if base[1][0] / best[0] >= 50 else 'NOT met'}")
+    if fp and base:
+        best = min((x for x in (fp, q) if x), key=lambda x: x["cpu"])
+        checks.append(f"- light model (mobilenetv2 x1) >= 50 fps on one core: fp32 {1e3 / fp['cpu']:.0f} fps"
+                      + (f", int8 {1e3 / q['cpu']:.0f} fps" if q else "")
+                      + f" of CPU time -> {'met' if best['cpu'] <= 20.0 else 'NOT met'} (median {best['cpu']:.1f} ms, "
+                        f"target <= 20 ms); wall clock under this load: {best['wall']:.1f} ms median")
+        checks.append(f"- >= 50x faster than vgg16 in the same run (1 core, ONNX Runtime, CPU time): fp32 "
+                      f"{base['cpu'] / fp['cpu']:.0f}x" + (f", int8 {base['cpu'] / q['cpu']:.0f}x" if q else "")
+                      + f" -> {'met' if base['cpu'] / best['cpu'] >= 50 else 'NOT met'}")
+        eager = stat("vgg16", 1.0, "fp32", "NCHW-float", "torch", 1)
+        if eager:
+            checks.append(f"- against vgg16 in torch eager instead ({eager['cpu']:.0f} ms CPU, the issue's ~1 s figure): "
+                          f"fp32 {eager['cpu'] / fp['cpu']:.0f}x" + (f", int8 {eager['cpu'] / q['cpu']:.0f}x" if q else ""))
+        if q:
+            checks.append(f"- int8 vs fp32 (mobilenetv2 x1, 1 core): {fp['cpu'] / q['cpu']:.2f}x faster")
+        both = [f"{b} x{w:g} {p}" for b, w in LIGHT for p in ("fp32", "int8")
+                if (x := stat(b, w, p, "NHWC-uint8", "onnxruntime", 1)) and x["cpu"] <= 20.0
+                and base["cpu"] / x["cpu"] >= 50 and gmac.get((b, w), 9) <= 1.0]
+        checks.append("- light variants meeting all three (<= 20 ms CPU on 1 core, >= 50x vgg16 ONNX Runtime, "
+                      f"<= 1.0 GMAC): {', '.join(both) if both else 'none'}")
     if LIGHT[0] in gmac:
         g = gmac[LIGHT[0]]
         checks.append(f"- <= 1.0 GMAC per 628x314 frame: mobilenetv2 x1 {g:.2f} GMAC -> {'met' if g <= 1.0 else 'NOT met'}")
-    rss_note = ("Peak RSS is the whole inference process: ONNX Runtime processes import no torch"
-                if not any(v["torch_loaded"] for k, v in samples.items() if len(k) > 4 and k[4] == "onnxruntime")
-                else "Peak RSS is the whole inference process")
+    ort_torch = any(v["torch_loaded"] for k, v in samples.items() if len(k) > 4 and k[4] == "onnxruntime")
     return (f"{SECTION}\n\n"
-            f"Machine: {cpu_line()}; load average {min(loads):.1f}..{max(loads):.1f} during the run (shared with "
-            f"other jobs: medians are pessimistic, ratios within the run are the robust numbers). "
-            f"ONNX Runtime {onnxruntime.__version__}, torch {torch.__version__}. {time.strftime('%Y-%m-%d')}.\n"
+            f"Machine: {cpu_line()}; load average {min(loads):.1f}..{max(loads):.1f} during the run (2 cores shared with "
+            f"other jobs). ONNX Runtime {onnxruntime.__version__}, torch {torch.__version__}. {time.strftime('%Y-%m-%d')}.\n"
             f"Command: `{command}`\n\n"
-            f"Random weights (speed only); int8 = QDQ u8s8 per channel, calibrated on 8 synthetic frames. Input "
-            f"628x314 BGR frame, one image per run; ONNX Runtime through runtime.inference.ModelSession "
-            f"(uint8 frame in, preprocessing in the graph), torch eager = TraceNet.infer on the normalised tensor. "
-            f"x vs vgg16 = vgg16's median / this median, same engine and threads, same run. {rss_note}.\n\n"
+            "Random weights (speed only); int8 = QDQ u8s8 per channel, calibrated on 8 synthetic frames. One 628x314 "
+            "BGR frame per run; ONNX Runtime through runtime.inference.ModelSession (uint8 frame in, preprocessing in "
+            "the graph, no spinning), torch eager = TraceNet.infer on the normalised tensor, no_grad. "
+            "**1 core** = one thread, process pinned to one core: *CPU ms* is the process's CPU time per frame "
+            "(time.process_time), which time slices taken by other jobs do not inflate, so it is what a dedicated core "
+            "would take; *wall* is the clock under this run's load. x vs vgg16 = vgg16's CPU ms / this CPU ms, same "
+            f"engine, same run. Peak RSS = VmHWM of the inference process"
+            f"{'' if ort_torch else ' (the ONNX Runtime processes import no torch)'}.\n\n"
             + "\n".join(lines) + "\n" + pre + "\nTargets:\n" + "\n".join(checks) + "\n")
 
 

@@ -80,7 +80,9 @@ def row(name, gmac, r, thirds=None):
             "compute_median": r["daemon_stats"]["compute"]["median_ms"],
             "stop_ms": (f or {}).get("stop_at_controller_ms"), "recover_ms": (f or {}).get("driving_again_after_ms"),
             "rss_peak": r["rss_mb"]["peak"], "rss_first": r["rss_mb"]["first_third_median"],
-            "rss_last": r["rss_mb"]["last_third_median"], "cpu": r["cpu_percent"], "seconds": r["run_s"],
+            "rss_last": r["rss_mb"]["last_third_median"], "rss_slope": r["rss_mb"]["second_half_slope_mb_per_min"],
+            "cpu": r["cpu_percent"], "cpu_ms_per_frame": 10 * r["cpu_percent"] / max(s["fps"], 1e-9),
+            "seconds": r["run_s"],
             "truth": r["truth"]["settled_agree"], "exit_ms": r["shutdown"]["exit_s"] * 1e3,
             "last": r["shutdown"]["last_command_at_controller"], "p99_thirds": thirds}
 
@@ -110,22 +112,24 @@ def markdown(rows, soak, args) -> str:
              f"2 s half-way. Machine: {machine()}; Python {platform.python_version()}.", "",
              "| model | GMAC/frame | fps | frames / dropped | capture→bus median / p99 ms | capture→controller p99 ms "
              "| inference+decode median ms | pull→stop at controller ms | replug→driving ms | RSS peak MB | "
-             "CPU % | truth agreement | verdict |",
+             "CPU % (ms CPU/frame) | truth agreement | verdict |",
              "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|"]
     for x in rows:
         lines.append(f"| {x['model']} | {x['gmac']:.2f} | {x['fps']:.2f} | {x['frames']} / {x['dropped']} | "
                      f"{x['bus_median']:.1f} / {x['bus_p99']:.1f} | {x['ctl_p99']:.1f} | {x['compute_median']:.1f} | "
-                     f"{_f(x['stop_ms'])} | {_f(x['recover_ms'])} | {x['rss_peak']:.0f} | {x['cpu']:.0f} | "
+                     f"{_f(x['stop_ms'])} | {_f(x['recover_ms'])} | {x['rss_peak']:.0f} | {x['cpu']:.0f} "
+                     f"({x['cpu_ms_per_frame']:.1f}) | "
                      f"{100 * x['truth']:.1f} % | {verdict(x)} |")
     if soak:
         t = soak["p99_thirds"]
         lines += ["", f"Soak: {soak['model']}, {soak['seconds'] / 60:.1f} min, {soak['frames']} frames, "
                   f"{soak['dropped']} dropped, {soak['fps']:.2f} fps. RSS median first / last third "
-                  f"{soak['rss_first']:.1f} / {soak['rss_last']:.1f} MB (peak {soak['rss_peak']:.0f} MB); "
-                  f"capture→bus p99 per third {t[0]:.1f} / {t[1]:.1f} / {t[2]:.1f} ms; "
-                  f"SIGTERM→exit {soak['exit_ms']:.0f} ms, last command {soak['last']}. Verdict: {verdict(soak)}"
-                  + (", no growth" if soak['rss_last'] - soak['rss_first'] < 5 and t[2] < 1.5 * t[0] + 2
-                     else ", GROWTH") + "."]
+                  f"{soak['rss_first']:.1f} / {soak['rss_last']:.1f} MB (peak {soak['rss_peak']:.0f} MB), slope over "
+                  f"the second half {soak['rss_slope']:+.3f} MB/min; capture→bus p99 per third "
+                  f"{t[0]:.1f} / {t[1]:.1f} / {t[2]:.1f} ms; daemon CPU {soak['cpu']:.0f} % of one core "
+                  f"({soak['cpu_ms_per_frame']:.1f} ms of CPU per frame); SIGTERM→exit {soak['exit_ms']:.0f} ms, "
+                  f"last command {soak['last']}. Verdict: {verdict(soak)}"
+                  + (", no growth" if abs(soak['rss_slope']) < 0.1 and t[2] < 1.5 * t[0] + 2 else ", GROWTH") + "."]
     lines += ["", "Latencies run from the frame's capture time (for a drive log: the moment it came due) to the "
               "turn command's send returning (bus) and to its arrival in the controller process; they include "
               "the JPEG decode, the resize, inference, the shared decoder, the filter and building the E2E "

@@ -16,8 +16,9 @@ Two parts, joined here:
   order and does Transpose, Cast, channel reverse (BGR -> RGB), Mul, Add: the preprocessing the
   runtime would otherwise do in numpy.
 
-A clean-up pass then turns Constant nodes into initializers and removes the exporter's Identity
-nodes (it deduplicates equal weights through them), so the file reads as the network it is.
+A clean-up pass then turns Constant nodes into initializers, removes the exporter's Identity
+nodes (it deduplicates equal weights through them) and folds constant zero Pads into the Conv
+that follows (fold_pads), so the file reads as the network it is.
 """
 from __future__ import annotations
 
@@ -92,6 +93,51 @@ def clean(model):
     return model
 
 
+def fold_pads(model):
+    """Pad (zeros, spatial, constant pads) -> Conv becomes one Conv with those pads added.
+
+    EfficientNet-Lite's TF-style static padding exports as Pad before each stride-2 Conv.  ONNX
+    Runtime fuses that pair in fp32, but after QDQ quantisation the Pad sits between a
+    DequantizeLinear and a QuantizeLinear and runs in float on every frame; a Conv's own
+    (asymmetric) pads do not.  The input stage's top pad has computed pads and is left alone."""
+    g = model.graph
+    inits = {t.name: t for t in g.initializer}
+    consumers = {}
+    for n in g.node:
+        for i in n.input:
+            consumers.setdefault(i, []).append(n)
+    outputs = {o.name for o in g.output}
+    removed = set()
+    for pad in g.node:
+        if pad.op_type != "Pad" or pad.input[1] not in inits or pad.output[0] in outputs:
+            continue
+        mode = next((a.s for a in pad.attribute if a.name == "mode"), b"constant")
+        value = inits.get(pad.input[2]) if len(pad.input) > 2 and pad.input[2] else None
+        if mode != b"constant" or (value is not None and numpy_helper.to_array(value).any()) \
+                or (len(pad.input) > 3 and pad.input[3]):
+            continue
+        pads = numpy_helper.to_array(inits[pad.input[1]]).tolist()  # [n, c, h, w begins, n, c, h, w ends]
+        users = consumers.get(pad.output[0], [])
+        if len(pads) != 8 or pads[0] or pads[1] or pads[4] or pads[5] or min(pads) < 0 \
+                or len(users) != 1 or users[0].op_type != "Conv":
+            continue
+        conv = users[0]
+        attrs = {a.name: a for a in conv.attribute}
+        if "auto_pad" in attrs and attrs["auto_pad"].s not in (b"", b"NOTSET"):
+            continue
+        old = list(attrs["pads"].ints) if "pads" in attrs else [0, 0, 0, 0]
+        new = [old[0] + pads[2], old[1] + pads[3], old[2] + pads[6], old[3] + pads[7]]
+        if "pads" in attrs:
+            conv.attribute.remove(attrs["pads"])
+        conv.attribute.append(helper.make_attribute("pads", new))
+        conv.input[0] = pad.input[0]
+        removed.add(id(pad))
+    keep = [n for n in g.node if id(n) not in removed]
+    del g.node[:]
+    g.node.extend(keep)
+    return clean(model)  # drops the pads initializers now unused
+
+
 def _input_stage(cfg, nhwc_uint8: bool, color: str):
     """(nodes, initializers, graph input) from INPUT to PADDED."""
     stride = 16
@@ -137,7 +183,7 @@ def build_graph(model, opset: int = DEFAULT_OPSET, nhwc_uint8: bool = True, colo
         raise TraceNetError(f"colour order {color!r}: choose RGB or BGR")
     if not nhwc_uint8 and color != "RGB":
         raise TraceNetError("the NCHW-float input is normalised RGB; BGR needs --nhwc-uint8")
-    net = clean(export_network(model, opset))
+    net = fold_pads(clean(export_network(model, opset)))
     nodes, inits, inp = _input_stage(model.cfg, nhwc_uint8, color)
     g = net.graph
     graph = helper.make_graph(nodes + list(g.node), "tracenet", [inp], list(g.output),

@@ -34,6 +34,9 @@ def parse_size(text: str) -> tuple:
 
 
 def _temp_next_to(out: Path, tag: str) -> Path:
+    blocker = next((p for p in out.parents if p.exists()), None)
+    if blocker is not None and not blocker.is_dir():
+        raise TraceNetError(f"{out}: cannot write the model there ({blocker} is a file, not a folder)")
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=f".{tag}.tmp", dir=out.parent)
@@ -66,35 +69,44 @@ def export_checkpoint(checkpoint, out, input_hw=(314, 628), nhwc_uint8: bool = T
         eval_drives = _evaluation_drives(calib, eval_drives, log)
     temps = [_temp_next_to(out, "fp32")]
     try:
-        from train.checkpoint import load_checkpoint
-
-        model, cfg, payload = load_checkpoint(checkpoint)
-        if min(input_hw) < cfg.view_size:
-            raise TraceNetError(f"--input-size {input_hw[0]}x{input_hw[1]}: both sides must be at least "
-                                f"the view size {cfg.view_size}")
-        log(f"export {cfg.backbone} (x{cfg.width_mult}) from {checkpoint}: opset {opset}, "
-            f"input {'NHWC-uint8 ' + color if nhwc_uint8 else 'NCHW-float RGB'} {input_hw[0]}x{input_hw[1]}")
-        prov = metadata.provenance(checkpoint, payload, opset)
-        layout = metadata.model_layout(model, input_hw, nhwc_uint8, color, prov)
-        grid_note = metadata.grid_note(model, input_hw)
-        onnx_model = graph.build_graph(model, opset, nhwc_uint8, color)
-        metadata.set_metadata(onnx_model, metadata.metadata_props(layout, grid_note), _doc(cfg, input_hw))
-        _save(onnx_model, temps[0])
-        report = {"fp32": _check_fp32(temps[0], layout, model, input_hw, log), "file": str(out)}
-        final = temps[0]
-        if int8:
-            temps.append(_temp_next_to(out, "int8"))
-            report["int8"] = _int8(temps[0], temps[1], layout, grid_note, model, input_hw, calib,
-                                   eval_drives, calib_frames, max_drop, log)
-            final = temps[1]
-        os.replace(final, out)
-        temps.remove(final)
-        report["bytes"] = out.stat().st_size
-        log(f"wrote {out} ({report['bytes'] / 1e6:.1f} MB)")
-        return report
+        return _export(checkpoint, out, temps, input_hw, nhwc_uint8, color, opset, int8, calib, eval_drives,
+                       calib_frames, max_drop, log)
+    except verify.ExportCheckError as e:
+        raise verify.ExportCheckError(f"{checkpoint}: export check failed, nothing written to {out}: {e}") from None
     finally:
         for t in temps:
             t.unlink(missing_ok=True)
+
+
+def _export(checkpoint, out, temps, input_hw, nhwc_uint8, color, opset, int8, calib, eval_drives, calib_frames,
+            max_drop, log) -> dict:
+    """The work of export_checkpoint; temps (created by it, removed by it) may gain the int8 file."""
+    from train.checkpoint import load_checkpoint
+
+    model, cfg, payload = load_checkpoint(checkpoint)
+    if min(input_hw) < cfg.view_size:
+        raise TraceNetError(f"--input-size {input_hw[0]}x{input_hw[1]}: both sides must be at least "
+                            f"the view size {cfg.view_size}")
+    log(f"export {cfg.backbone} (x{cfg.width_mult}) from {checkpoint}: opset {opset}, "
+        f"input {'NHWC-uint8 ' + color if nhwc_uint8 else 'NCHW-float RGB'} {input_hw[0]}x{input_hw[1]}")
+    prov = metadata.provenance(checkpoint, payload, opset)
+    layout = metadata.model_layout(model, input_hw, nhwc_uint8, color, prov)
+    grid_note = metadata.grid_note(model, input_hw)
+    onnx_model = graph.build_graph(model, opset, nhwc_uint8, color)
+    metadata.set_metadata(onnx_model, metadata.metadata_props(layout, grid_note), _doc(cfg, input_hw))
+    _save(onnx_model, temps[0])
+    report = {"fp32": _check_fp32(temps[0], layout, model, input_hw, log), "file": str(out)}
+    final = temps[0]
+    if int8:
+        temps.append(_temp_next_to(out, "int8"))
+        report["int8"] = _int8(temps[0], temps[1], layout, grid_note, model, input_hw, calib,
+                               eval_drives, calib_frames, max_drop, log)
+        final = temps[1]
+    os.replace(final, out)
+    temps.remove(final)
+    report["bytes"] = out.stat().st_size
+    log(f"wrote {out} ({report['bytes'] / 1e6:.1f} MB)")
+    return report
 
 
 def _evaluation_drives(calib, eval_drives, log) -> list:

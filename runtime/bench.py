@@ -397,8 +397,13 @@ def analyse(out, drive, fps, t_ready, t_pull, t_back, t_term, t_exit, rc, sample
         }
     last_turn = turns[-1]["turn"] if turns else None
     gaps = np.diff([e["t"] for e in turns if t_ready <= e["t"] <= t_term]) if turns else np.array([])
-    rss = [s[2] for s in sampler.samples if s[0] >= t_ready]
+    series = [(s[0] - t_ready, s[2]) for s in sampler.samples if t_ready <= s[0] <= t_term]
+    rss = [r for _, r in series]
     third = max(1, len(rss) // 3)
+    # growth: the slope of RSS over the second half of the run (start-up allocations excluded)
+    half = series[len(series) // 2:]
+    slope = float(np.polyfit([t for t, _ in half], [r for _, r in half], 1)[0] * 60) if len(half) >= 3 else float("nan")
+    step = max(1, len(series) // 200)
     return {
         "camera_fps": fps,
         "frames_processed": stats.get("counts", {}).get("processed", len(frames)),
@@ -415,7 +420,8 @@ def analyse(out, drive, fps, t_ready, t_pull, t_back, t_term, t_exit, rc, sample
         "max_gap_between_commands_ms": float(gaps.max() * 1e3) if len(gaps) else float("nan"),
         "cpu_percent": cpu, "cpu_percent_whole_run": cpu_all,
         "rss_mb": {"peak": sampler.hwm_mb, "first_third_median": _q(rss[:third], 0.5),
-                   "last_third_median": _q(rss[-third:], 0.5)},
+                   "last_third_median": _q(rss[-third:], 0.5), "second_half_slope_mb_per_min": slope,
+                   "series": [(round(t, 1), round(r, 2)) for t, r in series[::step]]},
         "shutdown": {"exit_status": rc, "exit_s": t_exit - t_term, "last_command_at_controller": last_turn},
         "notify": sorted({m.split("=")[0] for _, m in notify_msgs for m in m.split("\n")}),
         "run_s": t_term - t_ready,

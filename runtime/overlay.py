@@ -47,20 +47,27 @@ def draw_affordances(img_bgr: np.ndarray, items, style: str = "truth", header: b
                 cv2.line(img_bgr, p0, p1, color, 1)
                 cv2.line(img_bgr, (p0[0], p1[1]), (p1[0], p0[1]), color, 1)
         if dist is not None:
-            _text(img_bgr, f"{dist:.1f}", (p1[0] + 3, p0[1] + 10), color)
+            put_text(img_bgr, f"{dist:.1f}", (p1[0] + 3, p0[1] + 10), color)
     if header:
         x = 6
         y = 16 + 18 * row
-        x = _text(img_bgr, f"{style}:", (x, y), (255, 255, 255))
+        x = put_text(img_bgr, f"{style}:", (x, y), (255, 255, 255))
         for t, color in text or [("none", (200, 200, 200))]:
-            x = _text(img_bgr, t, (x + 8, y), color)
+            x = put_text(img_bgr, t, (x + 8, y), color)
     return img_bgr
 
 
-def _text(img, s, org, color) -> int:
-    """Outlined text (readable on any background); returns the x just after it."""
-    font, size = cv2.FONT_HERSHEY_SIMPLEX, 0.45
-    cv2.putText(img, s, org, font, size, (0, 0, 0), 3, cv2.LINE_AA)
-    cv2.putText(img, s, org, font, size, color, 1, cv2.LINE_AA)
+def put_text(img, s, org, color, size: float = 0.45) -> int:
+    """Text with a black outline (readable on any background); returns the x just after it.
+
+    The outline is the same thin text shifted by a pixel each way: a thicker stroke would be
+    laid out wider than the text it outlines."""
+    font = cv2.FONT_HERSHEY_SIMPLEX
+    x, y = org
+    for dx, dy in ((-1, -1), (0, -1), (1, -1), (-1, 0), (1, 0), (-1, 1), (0, 1), (1, 1)):
+        cv2.putText(img, s, (x + dx, y + dy), font, size, (0, 0, 0), 1, cv2.LINE_AA)
+    cv2.putText(img, s, (x, y), font, size, color, 1, cv2.LINE_AA)
     (w, _), _ = cv2.getTextSize(s, font, size, 1)
-    return org[0] + w
+    return x + w
+
+

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import importlib.util
 import os
 import subprocess
 import sys
@@ -235,3 +236,21 @@ def test_cli_other_architecture_and_unwritable_destination(bad_checkpoints, ckpt
     proc = cli(ckpt, "--out", blocker / "model.onnx")
     assert_one_line_error(proc, "not-a-folder/model.onnx", "cannot write")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["not-a-folder"]
+
+
+@pytest.mark.skipif(importlib.util.find_spec("train.model.backbones.efficientnet_lite") is None,
+                    reason="efficientnet_lite0 backbone not in this checkout")
+def test_static_pads_fold_into_the_convs_and_stay_exact(tmp_path):
+    """EfficientNet-Lite's TF-style Pad before each stride-2 conv becomes the conv's own pads
+    (else int8 runs each Pad in float between a DequantizeLinear and a QuantizeLinear)."""
+    ckpt = tiny_checkpoint(tmp_path / "lite.pt", backbone="efficientnet_lite0", width_mult=1.0)
+    net = load_checkpoint(ckpt)[0]
+    model = export_graph.build_graph(net)
+    pads = [n.name for n in model.graph.node if n.op_type == "Pad"]
+    assert pads == [export_graph.STAGE_PREFIX + "pad_top"]
+    asym = [list(a.ints) for n in model.graph.node if n.op_type == "Conv" for a in n.attribute if a.name == "pads"]
+    assert [0, 0, 2, 2] in asym and [1, 1, 3, 3] in asym  # (k//2 - 1, k//2 + 1) for k = 3 and 5
+    lay = net.layout((314, 628))
+    lay = dataclasses.replace(lay, input=dataclasses.replace(lay.input, layout="NHWC-uint8", color="BGR"))
+    diffs = verify.check_against_torch(verify.session(model.SerializeToString()), lay, net, SIZES)
+    assert max(diffs.values()) <= 1e-4

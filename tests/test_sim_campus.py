@@ -19,7 +19,7 @@ ROOT = Path(__file__).resolve().parents[1]
 @pytest.fixture(scope="module")
 def small(tmp_path_factory):
     out = tmp_path_factory.mktemp("campus") / "small"
-    summary = generate(out, seed=3, small=True, workers=2, progress=None)
+    summary = generate(out, seed=3, small=True, demo_drives=1, workers=2, progress=None)
     return out, summary
 
 
@@ -30,7 +30,7 @@ def run_cli(*args):
 
 def test_small_campus_writes_valid_drive_logs(small):
     out, summary = small
-    assert summary["drives"] == ["demo_00", "demo_01", "test_00"]
+    assert summary["drives"] == ["demo_00", "test_00"]
     world = json.loads((out / "world.json").read_text())
     assert world["nodes"] and world["edges"] and world["routes"]["demo"] and world["routes"]["test"]
     for name in summary["drives"]:
@@ -63,7 +63,7 @@ def test_truth_is_the_graphs_not_the_trajectorys(small):
     """Recomputing truth from the planned runs gives the file; localisation noise in poses.txt
     does not leak into it."""
     out, _ = small
-    world, jobs, _ = plan_campus(3, small=True)
+    world, jobs, _ = plan_campus(3, small=True, demo_drives=1)
     cam = default_camera()
     for plan, _, _ in jobs:
         rows = [json.loads(line) for line in (out / plan.name / "truth.jsonl").read_text().splitlines()]
@@ -77,7 +77,7 @@ def test_truth_is_the_graphs_not_the_trajectorys(small):
 def test_same_seed_gives_identical_drive_logs(small, tmp_path):
     out, _ = small
     again = tmp_path / "again"
-    generate(again, seed=3, small=True, workers=1, progress=None, only=["test_00"])
+    generate(again, seed=3, small=True, demo_drives=1, workers=1, progress=None, only=["test_00"])
     files = sorted(p.relative_to(out / "test_00") for p in (out / "test_00").rglob("*") if p.is_file())
     assert len(files) > 100
     for rel in files:

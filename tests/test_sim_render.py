@@ -133,3 +133,21 @@ def test_frames_have_the_camera_size_and_vary_with_pose():
     assert a.shape == (camera.height, camera.width, 3) and a.dtype == np.uint8
     assert np.array_equal(a, b), "same pose and frame index: the same image"
     assert np.abs(a.astype(int) - c.astype(int)).mean() > 5
+
+
+def test_every_lighting_preset_renders_and_dusk_is_darker():
+    from train.sim.appearance import PRESETS
+
+    camera = default_camera()
+    car = Box("car", 12.0, -2.0, 0.0, 4.2, 1.8, 0.0, 1.5, (40, 40, 160))
+    house = Box("building", 25.0, 14.0, 0.0, 16.0, 10.0, 0.0, 9.0, (90, 110, 170))
+    world = world_from_graph({0: (0, 0), 1: (100, 0)}, [(0, 1, 7.0)], boxes=[car, house])
+    ground = build_ground(world)
+    means = {}
+    for name in PRESETS:
+        r = Renderer(world, ground, camera, lighting_for_drive(name, np.random.default_rng(4)), seed=1)
+        img = r.render(np.array([2.0, 0.0]), 0.1, 5)
+        assert img.shape == (camera.height, camera.width, 3)
+        means[name] = float(img.mean())
+    assert means["dusk"] < 0.7 * means["day"]
+    assert min(means.values()) > 20 and max(means.values()) < 235

@@ -53,7 +53,7 @@ def plan(out: Path, small: bool, seed: int = 0) -> list:
                            "--quiet", *(["--every", "2"] if small else [])],
               [out / "eval" / "evaluation.json"]),
         Stage("bench", ["bench", "--model", str(model), "--drive", test, "--out", str(out / "bench"),
-                        *(["--max-seconds", "20"] if small else ["--max-seconds", "60"])],
+                        *(["--seconds", "20"] if small else ["--seconds", "60"])],
               [out / "bench" / "bench.json"]),
     ]
 

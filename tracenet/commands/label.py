@@ -26,6 +26,11 @@ def add_arguments(p):
     p.add_argument("--straight-below", type=float, default=None,
                    help="states with |mean| below this are straight (default 0.06 rad/s, or 0.03 1/m for curvature)")
     p.add_argument("--window", type=float, default=1.0, help="yaw differencing window, metres of travel (default 1)")
+    p.add_argument("--min-turn-deg", type=float, default=25.0,
+                   help="turning runs that change the heading by less are straight (default 25)")
+    p.add_argument("--path", choices=("consensus", "own"), default="consensus",
+                   help="project the drive's future path as driven (own) or moved across onto the drives' "
+                        "mean line (consensus, default)")
     p.add_argument("--overlays", type=int, default=6, help="overlay frames to draw (default 6; 0: none)")
     p.add_argument("--no-figures", action="store_true", help="skip the top view and the overlays")
     p.add_argument("--quiet", action="store_true", help="print only warnings and the summary")
@@ -52,13 +57,17 @@ def run(args) -> int:
         features=replace(FeatureParams(), feature=args.feature, window_m=args.window),
         hmm=replace(HMMConfig(), L=args.states, sweeps=args.sweeps, burn_in=burn, kappa=args.kappa,
                     alpha=args.alpha, gamma=args.gamma, resample_concentrations=args.resample_concentrations),
-        straight_below=args.straight_below, seed=args.seed)
+        straight_below=args.straight_below, min_turn_deg=args.min_turn_deg, path=args.path, seed=args.seed)
 
     def log(msg):
-        if not args.quiet or msg.startswith(("warning", "label quality", "  ", "wrote")):
+        if not args.quiet or msg.startswith("warning"):
             print(msg, flush=True)
 
     report = label_drives(args.drives, args.out, params, log=log, figures=not args.no_figures,
                           overlays=args.overlays)
+    if args.quiet and "quality" in report:
+        from train.labels.quality import format_summary
+
+        print("\n".join(format_summary(report["quality"])))
     print(f"labelled {report['labelled']}/{report['frames']} frames of {len(report['drives'])} drive(s) -> {args.out}")
     return 0

@@ -48,7 +48,7 @@ def run(args) -> int:
     import cv2
 
     from runtime.drivelog import read_drive
-    from runtime.overlay import draw_affordances
+    from runtime.overlay import draw_affordances, put_text
 
     if args.every < 1:
         raise ValueError("--every must be at least 1")
@@ -72,10 +72,7 @@ def run(args) -> int:
                 row += 1
             action = drive.truth[i].get("action") if drive.truth is not None else None
             caption = f"{drive.name} #{i} t={drive.frame_times[i]:.1f}s" + (f" action={action}" if action else "")
-            cv2.putText(img, caption, (6, img.shape[0] - 8), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 3,
-                        cv2.LINE_AA)
-            cv2.putText(img, caption, (6, img.shape[0] - 8), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
-                        (255, 255, 255), 1, cv2.LINE_AA)
+            put_text(img, caption, (6, img.shape[0] - 8), (255, 255, 255))
             ok, buf = cv2.imencode(".png", img)
             if not ok:
                 raise OSError(f"could not encode frame {i} as PNG")

@@ -14,7 +14,7 @@ import numpy as np
 
 CLASSES = ("straight", "left", "right")
 STRAIGHT, LEFT, RIGHT = 0, 1, 2
-DEFAULT_STRAIGHT_BELOW = {"angular_speed": 0.1, "curvature": 0.05}  # rad/s, 1/m
+DEFAULT_STRAIGHT_BELOW = {"angular_speed": 0.05, "curvature": 0.025}  # rad/s, 1/m
 
 
 @dataclass

@@ -80,7 +80,8 @@ def pick_frames(labels, n):
     out = []
     for c in present:
         labs = by[c]
-        idx = np.linspace(0, len(labs) - 1, min(per, len(labs))).round().astype(int)
+        k = min(per, len(labs))
+        idx = np.linspace(0, len(labs) - 1, k + 2)[1:-1].round().astype(int)  # inside, not the ends
         out.extend(labs[i] for i in np.unique(idx))
     return sorted(out, key=lambda lab: lab["frame"])[:n]
 
@@ -90,6 +91,8 @@ def overlays(drives, track_labels_by_drive, results, max_distance, out_dir, n=6)
     import cv2
 
     written = []
+    for old in Path(out_dir).glob("*.png"):  # a previous run's frames would be mistaken for these
+        old.unlink()
     for i, (d, res) in enumerate(zip(drives, results)):
         if not res["labels"] or n <= 0:
             continue

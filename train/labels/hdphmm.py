@@ -26,7 +26,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-FINAL='best'
 TINY = 1e-300  # floor for probabilities, so a row of zeros never reaches a division
 
 
@@ -83,8 +82,9 @@ def forward(loglik, A, pi0, starts):
     alpha = np.empty((T, L))
     norm = np.empty(T)
     prev = None
+    first = np.asarray(starts).tolist()  # python bools: cheaper than numpy scalars in the loop
     for t in range(T):
-        a = pi0 * lik[t] if starts[t] else (prev @ A) * lik[t]
+        a = pi0 * lik[t] if first[t] else (prev @ A) * lik[t]
         c = a.sum()
         if c <= 0.0:  # every reachable state has vanishing likelihood: keep going, honestly
             a = np.full(L, TINY)
@@ -95,20 +95,32 @@ def forward(loglik, A, pi0, starts):
     return alpha, float(np.log(norm).sum() + rowmax.sum())
 
 
-def backward_sample(alpha, A, starts, rng):
-    """Draw z ~ p(z | y) from forward messages (the backward half of FFBS)."""
+def backward_sample(alpha, A, starts, rng, chunk: int = 4096):
+    """Draw z ~ p(z | y) from forward messages (the backward half of FFBS).
+
+    p(z_t | z_t+1 = k, y_1..t) is proportional to alpha_t * A[:, k].  With the uniforms drawn
+    first, the draw for every t and every possible k is one vectorised comparison against the
+    cumulative sums; the sequential part is then a chain of integer look-ups.
+    """
     T, L = alpha.shape
-    AT = np.ascontiguousarray(A.T)  # AT[k] = column k of A: p(z_t = . -> z_t+1 = k)
     u = rng.random(T)
-    z = np.empty(T, dtype=np.int64)
+    ends = np.r_[starts[1:], True]  # the last element of each sequence: no successor
+    pick = np.empty((T, L), dtype=np.int64)  # z_t given z_t+1 = k
+    for a in range(0, T, chunk):  # bounded memory: chunk x L x L
+        b = min(T, a + chunk)
+        c = np.cumsum(alpha[a:b, :, None] * A[None, :, :], axis=1)
+        pick[a:b] = (c < (u[a:b, None] * c[:, -1, :])[:, None, :]).sum(axis=1)
+    ce = np.cumsum(alpha, axis=1)
+    last = (ce < (u * ce[:, -1])[:, None]).sum(axis=1)
+    pick = np.minimum(pick, L - 1).tolist()
+    last = np.minimum(last, L - 1).tolist()
+    ends = ends.tolist()
+    z = [0] * T
+    k = 0
     for t in range(T - 1, -1, -1):
-        if t == T - 1 or starts[t + 1]:
-            p = alpha[t]  # the last element of a sequence
-        else:
-            p = alpha[t] * AT[z[t + 1]]
-        cs = np.cumsum(p)
-        z[t] = min(int(np.searchsorted(cs, u[t] * cs[-1], side="right")), L - 1)
-    return z
+        k = last[t] if ends[t] else pick[t][k]
+        z[t] = k
+    return np.array(z, dtype=np.int64)
 
 
 def viterbi(loglik, A, pi0, starts):
@@ -193,35 +205,48 @@ def _log_marginal(groups, prior: NIX2Prior):
             - (n_all / 2) * math.log(math.pi))
 
 
-def merge_indistinguishable(y, z, prior: NIX2Prior):
-    """Greedily merge pairs of states whose means the data cannot tell apart: a Bayes factor
-    of one mean against two means (with one shared variance in both, so that a split by noise
-    level alone does not count) that favours one mean.
+def _visits(z, starts):
+    """Number of separate runs (segments) of each state."""
+    new = np.ones(len(z), dtype=bool)
+    new[1:] = (z[1:] != z[:-1]) | starts[1:]
+    return np.bincount(z[new], minlength=int(z.max()) + 1)
+
+
+def merge_indistinguishable(y, z, prior: NIX2Prior, starts=None, gamma: float = 1.0):
+    """Greedily merge pairs of states while the data and the prior favour one state over two.
 
     Weak-limit Gibbs sampling mixes slowly between a state and its duplicate: whole segments
-    can sit in a copy of a state with the same emission, which the likelihood cannot penalise
-    and the prior penalises only weakly; and such a copy tends to collect the segments that
-    happen to be quieter, so the ordinary NIX2 Bayes factor (variances apart) keeps it.  The
-    action mapping uses the means only.  Returns z relabelled (the larger state's label kept).
+    can sit in a copy of a state with the same emission, which the likelihood cannot penalise;
+    and such a copy tends to collect the segments (or parts of them) that happen to sit a
+    little higher or lower, or to be quieter.  So the evidence compares one mean with two means
+    under one shared variance (a split by noise level alone does not count; the action mapping
+    uses means only), and adds the Dirichlet-process prior of the split of the states' visits
+    (segments): two tables of m_a and m_b customers against one of m_a + m_b, i.e.
+    log(gamma) + lgamma(m_a) + lgamma(m_b) - lgamma(m_a + m_b).  A merge happens when the sum
+    favours one state.  Returns z relabelled (the larger state's label kept).
     """
     z = z.copy()
-    stats = {int(k): (float(np.sum(z == k)), float(y[z == k].sum()), float((y[z == k] ** 2).sum()))
-             for k in np.unique(z)}
-    while len(stats) > 1:
-        keys = sorted(stats)
+    starts = np.r_[True, np.zeros(len(z) - 1, dtype=bool)] if starts is None else starts
+    while True:
+        keys = [int(k) for k in np.unique(z)]
+        if len(keys) < 2:
+            break
+        stats = {k: (float(np.sum(z == k)), float(y[z == k].sum()), float((y[z == k] ** 2).sum())) for k in keys}
+        visits = _visits(z, starts)
         best, pair = 0.0, None
         for i, a in enumerate(keys):
             for b in keys[i + 1:]:
                 sa, sb = stats[a], stats[b]
                 pooled = tuple(x + w for x, w in zip(sa, sb))
-                gain = _log_marginal([pooled], prior) - _log_marginal([sa, sb], prior)
+                ma, mb = max(int(visits[a]), 1), max(int(visits[b]), 1)
+                split_prior = math.log(gamma) + math.lgamma(ma) + math.lgamma(mb) - math.lgamma(ma + mb)
+                gain = _log_marginal([pooled], prior) - _log_marginal([sa, sb], prior) - split_prior
                 if gain > best:
                     best, pair = gain, (a, b)
         if pair is None:
             break
         keep, drop = pair if stats[pair[0]][0] >= stats[pair[1]][0] else pair[::-1]
         z[z == drop] = keep
-        stats[keep] = tuple(x + w for x, w in zip(stats[keep], stats.pop(drop)))
     return z
 
 
@@ -317,7 +342,7 @@ def fit(sequences, config: HMMConfig = HMMConfig(), prior: NIX2Prior | None = No
         ll = gaussian_loglik(y, mu, var)
         fwd, logz = forward(ll, A, pi0, starts)
         logliks[sweep] = logz
-        if sweep >= config.burn_in and (logz > best[0] or FINAL == "last"):
+        if sweep >= config.burn_in and logz > best[0]:
             best = (logz, (mu.copy(), var.copy(), A.copy(), pi0.copy(), beta.copy()), sweep)
         z = backward_sample(fwd, A, starts, rng)
 
@@ -340,7 +365,7 @@ def fit(sequences, config: HMMConfig = HMMConfig(), prior: NIX2Prior | None = No
     zfinal = viterbi(gaussian_loglik(y, mu_b, var_b), A_b, pi0_b, starts)
     n_sampled = len(np.unique(zfinal))
     if config.merge:
-        zfinal = merge_indistinguishable(y, zfinal, prior)
+        zfinal = merge_indistinguishable(y, zfinal, prior, starts, gamma)
     bounds = np.cumsum([0] + lengths)
     zs = [zfinal[a:b] for a, b in zip(bounds[:-1], bounds[1:])]
     return HMMResult(zs, mu_b, var_b, A_b, pi0_b, beta_b, logliks, alpha, gamma, kappa, seconds,

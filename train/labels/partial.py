@@ -10,8 +10,9 @@ first one farther than `max_distance` (straight line) from p; that stretch is th
 - Otherwise direction = straight; the centre is the projection of the point of the path at
   exactly max_distance, the distance is max_distance.
 Frames left unlabelled, with the reason counted: no pose at the frame time, in a break of the
-poses, the turn projects nowhere in the image, the straight point projects nowhere, or the
-drive ends (or breaks) before max_distance with no turn in sight (nothing known to be ahead).
+poses (or in a drive with no usable track), the turn projects nowhere in the image, the
+straight point projects nowhere, or the drive ends (or breaks) before max_distance with no turn
+in sight, or after its last track sample (nothing is known to be ahead: "short horizon").
 """
 from __future__ import annotations
 
@@ -107,7 +108,8 @@ def label_drive(tracks, camera, frame_times, frame_p, frame_q, frame_valid, max_
             continue
         inside = np.nonzero((spans[:, 0] <= t_f) & (spans[:, 1] >= t_f))[0] if len(spans) else []
         if len(inside) == 0:
-            reasons["in a break"] += 1
+            # after the last track sample the drive has ended (often standing at its end)
+            reasons["short horizon" if len(spans) and t_f > spans[:, 1].max() else "in a break"] += 1
             continue
         label, reason, _ = label_one(tracks[int(inside[0])], camera, t_f, frame_p[f], frame_q[f], max_distance)
         if label is None:

@@ -34,7 +34,7 @@ class LabelParams:
     straight_below: float | None = None  # |state mean| under this is straight; None: per feature
     stage_ratio: float = 0.5  # turn-in/out stages weaker than this x the turn's state are straight
     path: str = "consensus"  # "consensus": the own future path moved onto the drives' mean line; "own": as driven
-    min_turn_deg: float = 20.0  # turning runs that turn the heading less are straight (clean_turns)
+    min_turn_deg: float = 25.0  # turning runs that turn the heading less are straight (clean_turns)
     seed: int = 0
 
     def straight_threshold(self) -> float:

@@ -10,7 +10,6 @@ a function of the seed: the same seed gives byte-identical drive logs.
 from __future__ import annotations
 
 import json
-import math
 import multiprocessing as mp
 import os
 import shutil
@@ -137,7 +136,7 @@ def _work(i: int) -> str:
 
 
 def plan_campus(seed: int = 0, small: bool = False, demo_drives: int | None = None,
-                vary_lighting: bool = False, test_lighting: str = "dusk", camera: Camera | None = None):
+                vary_lighting: bool = False, test_lighting: str = "dusk"):
     """World, routes and every run, without rendering: (world, [(plan, light, meta)], routes)."""
     from .layout import make_campus
 
@@ -179,6 +178,22 @@ def _offsets(world: World, nodes, small: bool = False) -> tuple:
     return start, end
 
 
+def _remove_stale_drives(out: Path, names: set) -> None:
+    """Drop drives a previous run of the sim left here (e.g. demo_07 of an 8-drive world)."""
+    import re
+
+    import yaml
+
+    for d in out.iterdir():
+        if d.is_dir() and re.fullmatch(r"(demo|test)_\d\d", d.name) and d.name not in names:
+            try:
+                meta = yaml.safe_load((d / "meta.yaml").read_text()) or {}
+            except (OSError, yaml.YAMLError):
+                continue
+            if meta.get("source") == "tracenet synthetic campus":
+                shutil.rmtree(d)
+
+
 def generate(out_dir, seed: int = 0, small: bool = False, demo_drives: int | None = None,
              vary_lighting: bool = False, test_lighting: str = "dusk", workers: int = 2,
              progress=print, only=None) -> dict:
@@ -192,7 +207,7 @@ def generate(out_dir, seed: int = 0, small: bool = False, demo_drives: int | Non
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
     camera = default_camera()
-    world, jobs, routes = plan_campus(seed, small, demo_drives, vary_lighting, test_lighting, camera)
+    world, jobs, routes = plan_campus(seed, small, demo_drives, vary_lighting, test_lighting)
     all_jobs = jobs
     if only is not None:
         unknown = set(only) - {j[0].name for j in jobs}
@@ -227,6 +242,8 @@ def generate(out_dir, seed: int = 0, small: bool = False, demo_drives: int | Non
                 _work(i)
     finally:
         _JOB.clear()
+    if only is None:
+        _remove_stale_drives(out, {j[0].name for j in jobs})
     summary = {"out": str(out), "seed": seed, "drives": [j[0].name for j in jobs],
                "frames": int(sum(len(j[0]) for j in jobs)), "seconds": round(time.time() - t0, 1)}
     if progress:

@@ -60,7 +60,7 @@ def _moving_average(x, n):
 def speed_profile(route: RoutePath, rng, stops_s=()):
     """v on the route's s grid: random cruise speed, curve limit, accel / decel limits."""
     s = route.s
-    cruise = 2.1 + _smooth_noise(rng, s, rng.uniform([60, 25], [140, 50]), [0.6, 0.25])
+    cruise = 2.3 + _smooth_noise(rng, s, rng.uniform([60, 25], [140, 50]), [0.55, 0.25])
     cruise = np.clip(cruise, 1.0, 3.0)
     curv = np.abs(np.gradient(route.heading, s))
     curv = _moving_average(curv, int(3.0 / DS))

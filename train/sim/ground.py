@@ -85,7 +85,7 @@ def _paint_surface(ground, fields, poly, surface, rng, axis=None):
         base_name = "paving_grey"
     base = np.array(SURFACE_BASE[base_name], np.float32) * rng.uniform(0.88, 1.12)
     base *= rng.uniform(0.96, 1.04, 3).astype(np.float32)  # a tint of its own
-    shade = 1.0 + 0.08 * fine + 0.06 * med + 0.05 * coarse
+    shade = 1.0 + 0.04 * fine + 0.05 * med + 0.05 * coarse
     if axis is not None:
         ii, jj = np.nonzero(sel)
         wx = ground.x0 + (jj + jx0) * ground.res

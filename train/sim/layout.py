@@ -9,8 +9,8 @@ import math
 import cv2
 import numpy as np
 
-from .shapes import road_pieces, ribbon
-from .world import Box, Driveway, Edge, RoadGraph, Tree, World, signed_angle, unit
+from .shapes import road_pieces
+from .world import Box, Driveway, Edge, RoadGraph, Tree, World, unit
 
 SURFACES = ("asphalt", "asphalt", "worn_asphalt", "concrete", "paving")
 OCC_RES = 0.5   # m per cell of the placement raster
@@ -52,7 +52,7 @@ def _connected(nodes, edges) -> bool:
 
 def campus_graph(rng, small: bool) -> RoadGraph:
     nx, ny = (3, 3) if small else (6, 5)
-    lo, hi = (22.0, 27.0) if small else (26.0, 38.0)
+    lo, hi = (22.0, 27.0) if small else (24.0, 34.0)
     for _attempt in range(200):
         xs = np.r_[0.0, np.cumsum(rng.uniform(lo, hi, nx - 1))]
         ys = np.r_[0.0, np.cumsum(rng.uniform(lo, hi, ny - 1))]
@@ -119,7 +119,7 @@ def campus_graph(rng, small: bool) -> RoadGraph:
 def plan_demo_route(graph: RoadGraph, rng, small: bool) -> list:
     from .routes import plan_route, route_features, route_length
 
-    target = 50.0 if small else 240.0
+    target = 50.0 if small else 230.0
 
     def score(nodes):
         f = route_features(graph, nodes)
@@ -131,15 +131,15 @@ def plan_demo_route(graph: RoadGraph, rng, small: bool) -> list:
                 - abs(length - target) / 5
         kinds = ["left_junction", "right_junction", "left_t", "right_t", "left_bend", "right_bend"]
         have = sum(1 for k in kinds if f[k] > 0)
-        return 12 * have + 5 * min(f["straight_past_branch"], 6) + 5 * f["dead_end"] \
-            + min(lefts, 4) + min(rights, 4) - abs(length - target) / 6
+        return 12 * have + 7 * min(f["straight_past_branch"], 6) + 5 * f["dead_end"] \
+            + min(lefts, 4) + min(rights, 4) - abs(length - target) / 6 - max(length - target, 0) / 2
     return plan_route(graph, rng, target, score, attempts=1500 if small else 4000)
 
 
 def plan_test_route(graph: RoadGraph, rng, demo: list, small: bool) -> list:
     from .routes import plan_route, route_features, route_length
 
-    target = 40.0 if small else 230.0
+    target = 40.0 if small else 180.0
     fwd = {(a, b) for a, b in zip(demo, demo[1:])}
     rev = {(b, a) for a, b in fwd}
 
@@ -154,8 +154,9 @@ def plan_test_route(graph: RoadGraph, rng, demo: list, small: bool) -> list:
         lefts = f["left_junction"] + f["left_t"] + f["left_bend"]
         rights = f["right_junction"] + f["right_t"] + f["right_bend"]
         frac_back = back / max(total, 1e-9)
-        return unseen / 10 - same / 2 + 12 * (0.15 <= frac_back <= 0.5) + 6 * min(lefts, 2) \
-            + 6 * min(rights, 2) + 2 * min(f["straight_past_branch"], 3) - abs(total - target) / 6
+        return unseen / 10 - same / 2 + 25 * (0.2 <= frac_back <= 0.5) + 10 * frac_back + 6 * min(lefts, 2) \
+            + 6 * min(rights, 2) + 2 * min(f["straight_past_branch"], 3) - abs(total - target) / 6 \
+            - max(total - target, 0) / 2
     return plan_route(graph, rng, target, score, attempts=1500 if small else 4000)
 
 
@@ -257,7 +258,7 @@ def place_scenery(world: World, rng, route_nodes: list) -> None:
                 for k in range(int(rng.integers(1, 6))):
                     off = rng.uniform(-6, 6)
                     cpos = lot_centre + ld * off + nrm * side * rng.choice([-4.5, 4.5])
-                    world.cars.append(_car(rng, cpos, math.atan2(nrm[1], nrm[0])))
+                    _park(world, _car(rng, cpos, math.atan2(nrm[1], nrm[0])))
             occ.mark(probe, 2)
             world.driveways.append(Driveway(poly, str(rng.choice(["asphalt", "concrete", "paving", "worn_asphalt"])), lot))
 
@@ -284,7 +285,7 @@ def place_scenery(world: World, rng, route_nodes: list) -> None:
                 along = w_br / 2 + rng.uniform(1.0, 2.5) + 2.25
                 pos = node + d * sgn * along + nrm * side * (e.width / 2 - 1.05)
                 car_yaw = math.atan2(d[1], d[0]) + (0 if rng.random() < 0.5 else math.pi)
-                world.cars.append(_car(rng, pos, car_yaw))
+                _park(world, _car(rng, pos, car_yaw))
                 break
         # a row of parallel-parked cars somewhere along the middle
         if rng.random() < 0.5 and length > 40:
@@ -297,7 +298,7 @@ def place_scenery(world: World, rng, route_nodes: list) -> None:
                 pos = a + d * t + nrm * side * (e.width / 2 - 1.05)
                 if occ.value_at(*(pos + nrm * side * 1.5)) == 2:
                     continue  # a driveway mouth
-                world.cars.append(_car(rng, pos, math.atan2(d[1], d[0]) + (math.pi if side > 0 else 0)))
+                _park(world, _car(rng, pos, math.atan2(d[1], d[0]) + (math.pi if side > 0 else 0)))
 
     # hedges and walls beside some roads, broken for branches and driveways
     for e in g.edges:
@@ -434,6 +435,15 @@ def _perimeter_point(bounds, t, inset):
         return np.array([x1 - t, y1 - inset])
     t -= w
     return np.array([x0 + inset, y1 - t])
+
+
+def _park(world: World, car: Box) -> bool:
+    """Add a parked car unless it would overlap one already there."""
+    for other in world.cars:
+        if math.hypot(other.cx - car.cx, other.cy - car.cy) < 0.5 * (other.length + car.length) + 0.4:
+            return False
+    world.cars.append(car)
+    return True
 
 
 def _car(rng, pos, yaw) -> Box:

@@ -415,7 +415,7 @@ class Renderer:
             near = np.nonzero(dw.max(axis=1) > 0)[0]
             self.detail_row = int(near.min()) if len(near) else None
             if self.detail_row is not None:
-                self.detail_gain2 = np.ascontiguousarray(0.12 * dw[self.detail_row:], np.float32)
+                self.detail_gain2 = np.ascontiguousarray(0.16 * dw[self.detail_row:], np.float32)
             g = self.ground_mask[r0:][..., None].astype(np.float32)
             f = self.fog[r0:][..., None]
             self.ground_alpha2 = np.ascontiguousarray((g * (1 - f))[..., 0], np.float32)
@@ -510,6 +510,12 @@ class Renderer:
 def _box_parts(b):
     """A box as (footprint, z0, z1, colour, kind) parts; cars get a body, cabin and wheels."""
     fp = b.footprint()
+    if b.kind == "building":   # a darker plinth, the walls, a parapet round the roof
+        c = np.array(b.color, float)
+        centre = fp.mean(axis=0)
+        return [(centre + (fp - centre) * 1.01, 0.0, 0.5, tuple(c * 0.6), "plinth"),
+                (fp, 0.5, b.z1, b.color, "wall"),
+                (centre + (fp - centre) * 1.008, b.z1, b.z1 + 0.35, tuple(np.minimum(c * 1.15, 255)), "parapet")]
     if b.kind != "car":
         return [(fp, b.z0, b.z1, b.color, "wall")]
     c, s = math.cos(b.yaw), math.sin(b.yaw)
@@ -527,8 +533,8 @@ def _box_parts(b):
         (rect(-cabin_shift, 0, b.length * 0.5, b.width * 0.86), 0.6 * h + 0.05, h, glass, "cabin"),
     ]
     for dl in (-b.length * 0.32, b.length * 0.32):
-        for dw in (-b.width / 2 + 0.12, b.width / 2 - 0.12):
-            parts.append((rect(dl, dw * 1.02, 0.62, 0.24), 0.0, 0.6, (20, 20, 20), "wheel"))
+        for dw in (-b.width / 2 + 0.12, b.width / 2 - 0.12):   # flush with the body's sides
+            parts.append((rect(dl, dw, 0.6, 0.23), 0.0, 0.5, (25, 25, 25), "wheel"))
     return parts
 
 

@@ -1,0 +1,135 @@
+"""`tracenet label` end to end on scripted drive logs (blank frames, truth from the centre line)."""
+import json
+
+import numpy as np
+import pytest
+
+from runtime.drivelog import Poses, read_drive, write_drive
+from tracenet.cli import main
+from train.labels import scripted as S
+from train.labels.labelset import read_labels
+
+SWEEPS = ["--sweeps", "60"]
+
+
+@pytest.fixture(scope="module")
+def drives(tmp_path_factory):
+    root = tmp_path_factory.mktemp("drives")
+    rng = np.random.default_rng(0)
+    route = S.build_route()
+    paths = []
+    for i in range(3):
+        paths.append(S.write_scripted_drive(root / f"demo_{i}", S.drive(route, rng, stops=[50.0] if i == 0 else ())))
+    paths.append(S.write_scripted_drive(root / "back_0", S.drive(route.reversed(), rng)))
+    return root, [str(p) for p in paths]
+
+
+def run(argv, capsys):
+    rc = main(argv)
+    out = capsys.readouterr()
+    return rc, out.out, out.err
+
+
+def test_label_end_to_end(drives, tmp_path, capsys):
+    _, paths = drives
+    out = tmp_path / "labels"
+    rc, text, err = run(["label", *paths, "--out", str(out), *SWEEPS, "--seed", "3"], capsys)
+    assert rc == 0, err
+    assert "HDP-HMM" in text and "label quality vs truth" in text and "sweeps/s" in text
+    index = json.loads((out / "labels-index.json").read_text())
+    assert index["seed"] == 3 and index["params"]["max_distance"] == 15.0
+    assert index["params"]["hmm"]["sweeps"] == 60 and index["params"]["features"]["feature"] == "angular_speed"
+    got = read_labels(out / "labels-index.json")
+    assert [g[0] for g in got] == [str(read_drive(p).root.resolve()) for p in paths]
+    report = json.loads((out / "labels-report.json").read_text())
+    q = report["quality"]["all"]
+    assert q["agreement"] >= 0.97 and q["within_cell"] >= 0.9 and q["labelled_of_labelable"] >= 0.9
+    for (drive, labels), entry in zip(got, index["drives"]):
+        d = read_drive(drive)
+        assert entry["frames"] == len(d) and entry["labelled"] == len(labels) > 0.8 * len(d)
+        assert {lab["direction"] for lab in labels} == {"straight", "left", "right"}
+        for lab in labels[::50]:
+            assert lab["image"] == d.frame_paths[lab["frame"]] and lab["t"] == pytest.approx(d.frame_times[lab["frame"]])
+            assert 0 <= lab["u"] < d.camera.width and 0 <= lab["v"] < d.camera.height
+    assert (out / "route-classes.png").stat().st_size > 10000
+    overlays = sorted((out / "overlays").glob("*.png"))
+    assert 3 <= len(overlays) <= 6 and {p.stem.split("_")[-1] for p in overlays} == {"straight", "left", "right"}
+    # the reversed drive: the first route's left turn is a right turn the other way
+    states = {s["class"] for s in report["states"]}
+    assert {"straight", "left", "right"} <= states
+
+
+def test_same_seed_same_labels(drives, tmp_path, capsys):
+    _, paths = drives
+    a, b = tmp_path / "a", tmp_path / "b"
+    for out in (a, b):
+        assert run(["label", *paths[:2], "--out", str(out), *SWEEPS, "--no-figures", "--quiet"], capsys)[0] == 0
+    assert (a / "demo_0" / "labels.jsonl").read_bytes() == (b / "demo_0" / "labels.jsonl").read_bytes()
+    assert not (a / "route-classes.png").exists()
+
+
+def test_one_drive_only_works_and_says_so(drives, tmp_path, capsys):
+    _, paths = drives
+    rc, text, _ = run(["label", paths[1], "--out", str(tmp_path / "one"), *SWEEPS, "--no-figures"], capsys)
+    assert rc == 0 and "only one drive" in text
+    (drive, labels), = read_labels(tmp_path / "one")
+    assert len(labels) > 0.8 * len(read_drive(drive))
+
+
+def _tiny_drive(root, src, n):
+    """The first n poses of a drive (and its frames in that span) as a drive log."""
+    d = read_drive(src)
+    poses = Poses(d.poses.t[:n], d.poses.p[:n], d.poses.q[:n])
+    keep = d.frame_times <= poses.t[-1]
+    if not keep.any():
+        keep[0] = True
+    (root / "images").mkdir(parents=True)
+    for rel in np.array(d.frame_paths)[keep]:
+        (root / rel).write_bytes((d.root / rel).read_bytes())
+    write_drive(root, d.camera, poses, d.frame_times[keep], list(np.array(d.frame_paths)[keep]))
+    return str(root)
+
+
+def test_a_ten_pose_drive_is_skipped_with_a_warning(drives, tmp_path, capsys):
+    _, paths = drives
+    tiny = _tiny_drive(tmp_path / "tiny", paths[0], 10)
+    rc, text, _ = run(["label", paths[1], tiny, "--out", str(tmp_path / "o"), *SWEEPS, "--no-figures"], capsys)
+    assert rc == 0 and "tiny: no piece of at least 2.0 m" in text
+    index = json.loads((tmp_path / "o" / "labels-index.json").read_text())
+    assert index["drives"][1]["labelled"] == 0 and index["drives"][1]["frames"] >= 1
+
+
+def test_only_too_short_drives_is_an_error(drives, tmp_path, capsys):
+    _, paths = drives
+    tiny = _tiny_drive(tmp_path / "tiny", paths[0], 10)
+    rc, _, err = run(["label", tiny, "--out", str(tmp_path / "o")], capsys)
+    assert rc == 1 and "error: no drive has a usable track" in err
+    assert not (tmp_path / "o" / "labels-index.json").exists()
+
+
+def test_a_gap_splits_the_drive_and_is_not_labelled_across(drives, tmp_path, capsys):
+    _, paths = drives
+    d = read_drive(paths[2])
+    gap = (d.poses.t > d.poses.t[0] + 40) & (d.poses.t < d.poses.t[0] + 46)
+    root = tmp_path / "gappy"
+    (root / "images").mkdir(parents=True)
+    for rel in d.frame_paths:
+        (root / rel).write_bytes((d.root / rel).read_bytes())
+    write_drive(root, d.camera, Poses(d.poses.t[~gap], d.poses.p[~gap], d.poses.q[~gap]), d.frame_times,
+                d.frame_paths, truth=d.truth)
+    rc, text, _ = run(["label", paths[0], paths[1], str(root), "--out", str(tmp_path / "o"), *SWEEPS, "--no-figures"], capsys)
+    assert rc == 0 and "gappy: pose gap" in text
+    (_, labels), = [g for g in read_labels(tmp_path / "o") if g[0].endswith("gappy")]
+    t_gap0, t_gap1 = d.poses.t[gap][0], d.poses.t[gap][-1]
+    assert not [lab for lab in labels if t_gap0 <= lab["t"] <= t_gap1]
+    report = json.loads((tmp_path / "o" / "labels-report.json").read_text())
+    gappy = [r for r in report["drives"] if r["name"] == "gappy"][0]
+    assert gappy["reasons"]["in a break"] >= 25  # 6 s at 5 frames/s
+
+
+def test_bad_arguments(drives, tmp_path, capsys):
+    _, paths = drives
+    rc, _, err = run(["label", paths[0], "--out", str(tmp_path / "o"), "--max-distance", "0"], capsys)
+    assert rc == 1 and "--max-distance must be positive" in err
+    rc, _, err = run(["label", str(tmp_path / "missing"), "--out", str(tmp_path / "o")], capsys)
+    assert rc == 1 and "missing" in err
