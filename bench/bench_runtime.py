@@ -33,26 +33,26 @@ MARK_BEGIN, MARK_END = "<!-- bench_runtime: begin -->", "<!-- bench_runtime: end
 
 
 def conv_gmacs(path, height=314, width=628) -> float:
-    """Multiply-accumulates of the Conv nodes of an ONNX model at this input size (shape inference)."""
+    """Multiply-accumulates of the Conv nodes of an ONNX model at this input size.  The shapes come
+    from one ONNX Runtime run with every Conv output exposed (exported graphs pad to the stride
+    with shapes computed at run time, which static shape inference cannot follow)."""
     import onnx
-    from onnx import shape_inference
+    import onnxruntime as ort
+    from onnx import TensorProto, helper
 
     m = onnx.load(str(path))
-    inp = m.graph.input[0]
-    dims = inp.type.tensor_type.shape.dim
-    nhwc = dims[-1].dim_value == 3
-    for d, v in zip(dims, (1, height, width, 3) if nhwc else (1, 3, height, width)):
-        d.ClearField("dim_param")
-        d.dim_value = v
-    m = shape_inference.infer_shapes(m)
-    shapes = {vi.name: [d.dim_value for d in vi.type.tensor_type.shape.dim] for vi in m.graph.value_info}
-    shapes.update({o.name: [d.dim_value for d in o.type.tensor_type.shape.dim] for o in m.graph.output})
     weights = {t.name: list(t.dims) for t in m.graph.initializer}
-    macs = 0
-    for n in m.graph.node:
-        if n.op_type == "Conv" and n.output[0] in shapes and n.input[1] in weights:
-            out, w = shapes[n.output[0]], weights[n.input[1]]
-            macs += int(np.prod(out)) * int(np.prod(w[1:]))
+    convs = [n for n in m.graph.node if n.op_type == "Conv" and n.input[1] in weights]
+    known = {o.name for o in m.graph.output}
+    for n in convs:
+        if n.output[0] not in known:
+            m.graph.output.append(helper.make_tensor_value_info(n.output[0], TensorProto.FLOAT, None))
+    sess = ort.InferenceSession(m.SerializeToString(), providers=["CPUExecutionProvider"])
+    inp = sess.get_inputs()[0]
+    nhwc = inp.type == "tensor(uint8)"
+    x = np.zeros((1, height, width, 3) if nhwc else (1, 3, height, width), np.uint8 if nhwc else np.float32)
+    outs = dict(zip([o.name for o in sess.get_outputs()], sess.run(None, {inp.name: x})))
+    macs = sum(outs[n.output[0]].size * int(np.prod(weights[n.input[1]][1:])) for n in convs)
     return macs / 1e9
 
 

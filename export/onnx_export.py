@@ -174,7 +174,8 @@ def _int8(fp32_path, int8_path, layout, grid_note, model, input_hw, calib, eval_
     acc32 = quantize.direction_accuracy(fp32_path, eval_drives)
     acc8 = quantize.direction_accuracy(int8_path, eval_drives)
     ms32, ms8 = quantize.ms_per_frame([fp32_path, int8_path], layout, input_hw)
-    result = {"fp32_direction_accuracy": acc32["direction_accuracy"], "int8_direction_accuracy": acc8["direction_accuracy"],
+    result = {"fp32_direction_accuracy": acc32["direction_accuracy"],
+              "int8_direction_accuracy": acc8["direction_accuracy"],
               "fp32_image_accuracy": acc32["image_accuracy"], "int8_image_accuracy": acc8["image_accuracy"],
               "fp32_distance_l1_m": acc32["distance_l1_m"], "int8_distance_l1_m": acc8["distance_l1_m"],
               "eval_frames": acc32["frames"], "eval_drives": [Path(p).name for p in eval_drives],

@@ -50,7 +50,8 @@ def test_int8_file_is_qdq_with_the_input_stage_in_float(setup):
     conv_w = [weights[n.input[0]] for n in model.graph.node
               if n.op_type == "DequantizeLinear" and n.input[0] in weights and weights[n.input[0]].dims]
     assert {t.data_type for t in conv_w} >= {onnx.TensorProto.INT8}
-    assert any(t.name.endswith("_zero_point") and t.data_type == onnx.TensorProto.UINT8 for t in model.graph.initializer)
+    zero_points = [t for t in model.graph.initializer if t.name.endswith("_zero_point")]
+    assert any(t.data_type == onnx.TensorProto.UINT8 for t in zero_points)  # activations u8
 
 
 def test_int8_reports_accuracy_and_speed_and_records_them(setup, tmp_path):

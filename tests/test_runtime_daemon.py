@@ -307,7 +307,7 @@ def test_debug_candump_and_snapshots(tmp_path, model):
     sent_turns = [parse(m) for m in recorded if type(parse(m)).__name__ == "TurnCommand"]
     assert len(sent_turns) == len(tap.commands()) and sent_turns[-1].direction == "stop"
     snaps = sorted((tmp_path / "snap").glob("snapshot-*.jpg"))
-    assert 1 <= len(snaps) <= 3  # at most one per 0.2 s, only the newest 3 kept
+    assert 0 < len(snaps) <= 3  # at most one per 0.2 s, only the newest 3 kept
     img = cv2.imread(str(snaps[-1]))
     assert img.shape == (H, W, 3)
 

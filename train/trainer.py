@@ -216,6 +216,9 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path
         ex = payload["extra"]
         loss_fn.balancer.load_state_dict(ex["balancer"])
         start_epoch = int(payload["epoch"]) + 1
+    # channels_last: oneDNN's depthwise convolutions are ~1.6x faster than NCHW on CPU,
+    # forward and backward (measured on this machine; docs/benchmarks.md).
+    model = model.to(memory_format=torch.channels_last)
     ddp = model
     if world > 1:
         ddp = torch.nn.parallel.DistributedDataParallel(model)
@@ -249,6 +252,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path
             for g in opt.param_groups:
                 g["lr"] = lr_at(step, total_steps, cfg)
             x, targets, _ = sampler.batch(rng, cfg.batch_size)
+            x = x.contiguous(memory_format=torch.channels_last)
             total, parts, _ = loss_fn(ddp(x), targets)
             opt.zero_grad(set_to_none=True)
             total.backward()
