@@ -11,21 +11,14 @@ from __future__ import annotations
 
 import dataclasses
 import datetime
-import hashlib
 import json
 import os
 import subprocess
 from pathlib import Path
 
+from runtime.files import sha256_file  # noqa: E402,F401  (re-exported)
+
 REPO = Path(__file__).resolve().parents[1]
-
-
-def sha256_file(path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def git_revision(repo=REPO) -> str | None:

@@ -15,7 +15,10 @@ docs/runtime.md describes every field; systemd/runtime.toml is the documented de
 from __future__ import annotations
 
 import math
-import tomllib
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10: the same parser from PyPI (pyproject.toml adds it)
+    import tomli as tomllib
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 

@@ -9,8 +9,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -19,26 +17,9 @@ import yaml
 
 from .camera import Camera, quat_to_matrix
 from .errors import DriveLogError
+from .files import atomic_write_text  # noqa: F401  (re-exported: writers import it from here)
 
 QUAT_TOLERANCE = 1e-3  # |‖q‖ - 1| allowed before a quaternion is called non-unit
-
-
-# --- atomic writes ------------------------------------------------------------------------
-def atomic_write_text(path, text: str) -> None:
-    """Write text to path via a temporary file in the same folder and os.replace."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 # --- poses --------------------------------------------------------------------------------

@@ -8,26 +8,18 @@ or returns maps of the wrong shape.
 """
 from __future__ import annotations
 
-import hashlib
 from pathlib import Path
 
 import numpy as np
 
 from .decode import decode
 from .errors import TraceNetError
+from .files import sha256_file
 from .layout import ModelMetadataError, parse_layout
 
 
 class ModelError(TraceNetError):
     pass
-
-
-def sha256_file(path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 class ModelSession:

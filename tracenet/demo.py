@@ -16,7 +16,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from runtime.drivelog import atomic_write_text
+from runtime.files import atomic_write_text
 
 
 @dataclass
@@ -38,19 +38,20 @@ def plan(out: Path, small: bool, seed: int = 0) -> list:
     sim = ["sim", "--out", str(campus), "--seed", str(seed), "--demo-drives", str(n_demo)]
     if small:
         sim.append("--small")
-    epochs, steps = (4, 30) if small else (12, 100)
+    epochs, steps = (3, 15) if small else (8, 50)
     model = out / "model.onnx"
     return [
         Stage("campus", sim, [campus / "world.json", Path(test) / "truth.jsonl"]),
         Stage("labels", ["label", *demos, "--out", str(labels), "--seed", str(seed)],
               [labels / "labels-index.json"]),
         Stage("train", ["train", str(labels), "--out", str(traind), "--hold-out", held_out, "--epochs",
-                        str(epochs), "--steps", str(steps), "--seed", str(seed), "--quiet",
-                        "--backbone", "mobilenetv2", "--pretrained", "none"],
+                        str(epochs), "--steps", str(steps), "--seed", str(seed), "--quiet", "--lr", "5e-4",
+                        "--backbone", "efficientnet_lite0", "--pretrained", "imagenet", "--freeze-blocks", "3",
+                        "--augment", "strong"],
               [traind / "last.pt"]),
         Stage("export", ["export", str(traind / "last.pt"), "--out", str(model)], [model]),
         Stage("evaluate", ["evaluate", str(traind / "last.pt"), demos[-1], test, "--out", str(out / "eval"),
-                           "--quiet", *(["--every", "2"] if small else [])],
+                           "--quiet", "--every", "3" if small else "2"],
               [out / "eval" / "evaluation.json"]),
         Stage("bench", ["bench", "--model", str(model), "--drive", test, "--out", str(out / "bench"),
                         *(["--seconds", "20"] if small else ["--seconds", "60"])],

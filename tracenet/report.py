@@ -6,7 +6,7 @@ import platform
 import shutil
 from pathlib import Path
 
-from runtime.drivelog import atomic_write_text
+from runtime.files import atomic_write_text
 
 
 def _load(path):

@@ -8,11 +8,11 @@ never runs pickled code.
 from __future__ import annotations
 
 import os
-import tempfile
 
 import torch
 
 from runtime.errors import TraceNetError
+from runtime.files import atomic_path
 from train.model.config import TraceNetConfig
 from train.model.tracenet import build_model
 
@@ -42,19 +42,8 @@ def save_checkpoint(path, model, cfg: TraceNetConfig, optimizer=None, epoch: int
         "epoch": int(epoch),
         "extra": dict(extra or {}),
     }
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=os.path.basename(path) + ".", suffix=".tmp", dir=folder)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save(payload, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_path(path) as tmp:
+        torch.save(payload, tmp)
     return path
 
 

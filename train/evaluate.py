@@ -16,7 +16,8 @@ from pathlib import Path
 import numpy as np
 
 from runtime.decode import decode
-from runtime.drivelog import atomic_write_text, read_drive
+from runtime.drivelog import read_drive
+from runtime.files import atomic_path, atomic_write_text
 from train.metrics import (CompleteAffordanceScore, StandardViewScore, complete_table_markdown,
                            standard_table_markdown, truth_sets)
 
@@ -200,10 +201,8 @@ def _pictures(out: Path, group: str, shown, classes):
                         (255, 255, 255), 2, cv2.LINE_AA)
             maps.append(heat)
         grid = np.vstack([np.hstack(maps[:2]), np.hstack(maps[2:])])
-        name = f"{group}-{drive.name}-{i:06d}.png"
-        tmp = out / f".{name}.tmp.png"
-        cv2.imwrite(str(tmp), grid)
-        tmp.replace(out / name)
+        with atomic_path(out / f"{group}-{drive.name}-{i:06d}.png", suffix=".png") as tmp:
+            cv2.imwrite(tmp, grid)
 
 
 def _confusion_plot(path: Path, confusion, classes, title):
@@ -226,7 +225,6 @@ def _confusion_plot(path: Path, confusion, classes, title):
     ax.set_ylabel("truth (demonstrated action)")
     ax.set_title(f"standard views, {title}")
     fig.tight_layout()
-    tmp = str(path) + ".tmp.png"
-    fig.savefig(tmp, dpi=100)
+    with atomic_path(path, suffix=".png") as tmp:
+        fig.savefig(tmp, dpi=100)
     plt.close(fig)
-    Path(tmp).replace(path)

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from runtime.drivelog import atomic_write_text
+from runtime.files import atomic_path, atomic_write_text
 from train.checkpoint import read_payload, save_checkpoint, unwrap
 from train.dataset import FrameStore, ViewSampler, examples_from_labels
 from train.losses import TraceNetLoss
@@ -61,6 +61,13 @@ class TrainConfig:
         if not parts or any(p not in names for p in parts):
             raise ValueError(f"branches '{self.branches}': use T, T+M or T+M+D")
         return tuple(names[p] for p in parts)
+
+
+def _device():
+    """This process's device: its GPU under torchrun (LOCAL_RANK) when CUDA is there, else the CPU."""
+    if torch.cuda.is_available():
+        return torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
+    return torch.device("cpu")
 
 
 def _dist_info():
@@ -124,8 +131,9 @@ def validate(model, store, examples, cfg: TraceNetConfig, frozen=(), max_views=3
             img = store.image(e.drive, e.frame)
             x0, y0 = standard_view(img.shape[:2], e.label, cfg.view_size)
             crops.append(np.ascontiguousarray(img[y0:y0 + cfg.view_size, x0:x0 + cfg.view_size]))
-        out = model(to_tensor(crops, cfg.mean, cfg.std))
-        cls = torch.tensor([e.label.cls for e in chunk])
+        device = next(model.parameters()).device
+        out = model(to_tensor(crops, cfg.mean, cfg.std).to(device))
+        cls = torch.tensor([e.label.cls for e in chunk], device=device)
         right1 += int((out["top1"].argmax(1) == cls).sum())
         p = torch.sigmoid(out["ml"]) >= cfg.threshold
         right_ml += int(p[torch.arange(len(chunk)), cls].sum())  # the assigned class found
@@ -161,10 +169,9 @@ def _plot_curves(csv_path, png_path):
     ax[1].set_title("validation (standard views)")
     ax[1].legend()
     fig.tight_layout()
-    tmp = str(png_path) + ".tmp.png"
-    fig.savefig(tmp, dpi=90)
+    with atomic_path(png_path, suffix=".png") as tmp:
+        fig.savefig(tmp, dpi=90)
     plt.close(fig)
-    os.replace(tmp, png_path)
 
 
 def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path:
@@ -207,6 +214,11 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path
     sampler = ViewSampler(store, train_ex, mcfg.view_size, tuple(cfg.views), True, cfg.class_balanced,
                           augmenter, mcfg.mean, mcfg.std)
     loss_fn = TraceNetLoss(cfg.branch_names())
+    # Before the optimiser exists, so its state lives where the weights do.
+    # channels_last: oneDNN's depthwise convolutions are ~1.6x faster than NCHW on CPU,
+    # forward and backward (measured on this machine; docs/benchmarks.md).
+    device = _device()
+    model = model.to(device, memory_format=torch.channels_last)
     frozen = freeze(model, cfg.freeze_blocks)
     opt = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=cfg.lr,
                             weight_decay=cfg.weight_decay)
@@ -216,12 +228,10 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path
         ex = payload["extra"]
         loss_fn.balancer.load_state_dict(ex["balancer"])
         start_epoch = int(payload["epoch"]) + 1
-    # channels_last: oneDNN's depthwise convolutions are ~1.6x faster than NCHW on CPU,
-    # forward and backward (measured on this machine; docs/benchmarks.md).
-    model = model.to(memory_format=torch.channels_last)
     ddp = model
     if world > 1:
-        ddp = torch.nn.parallel.DistributedDataParallel(model)
+        ddp = torch.nn.parallel.DistributedDataParallel(
+            model, device_ids=[device.index] if device.type == "cuda" else None)
 
     if rank == 0:
         print(f"training {mcfg.backbone} (x{mcfg.width_mult}, pretrained={unwrap(model).backbone.pretrained}) on "
@@ -252,7 +262,8 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path
             for g in opt.param_groups:
                 g["lr"] = lr_at(step, total_steps, cfg)
             x, targets, _ = sampler.batch(rng, cfg.batch_size)
-            x = x.contiguous(memory_format=torch.channels_last)
+            x = x.to(device).contiguous(memory_format=torch.channels_last)
+            targets = {k: v.to(device) for k, v in targets.items()}
             total, parts, _ = loss_fn(ddp(x), targets)
             opt.zero_grad(set_to_none=True)
             total.backward()

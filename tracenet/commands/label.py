@@ -24,7 +24,7 @@ def add_arguments(p):
     p.add_argument("--resample-concentrations", action="store_true",
                    help="resample alpha+kappa, rho and gamma under vague priors")
     p.add_argument("--straight-below", type=float, default=None,
-                   help="states with |mean| below this are straight (default 0.06 rad/s, or 0.03 1/m for curvature)")
+                   help="states with |mean| below this are straight (default 0.05 rad/s, or 0.025 1/m for curvature)")
     p.add_argument("--window", type=float, default=1.0, help="yaw differencing window, metres of travel (default 1)")
     p.add_argument("--min-turn-deg", type=float, default=25.0,
                    help="turning runs that change the heading by less are straight (default 25)")

@@ -2,11 +2,11 @@
 with the projected future poses and the attention centre (paper Fig. 3)."""
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
+
+from runtime.files import atomic_path
 
 from .actions import CLASSES
 from .labelset import safe_name
@@ -17,17 +17,10 @@ RGB = {0: (0.1, 0.7, 0.2), 1: (0.15, 0.35, 0.95), 2: (0.9, 0.15, 0.15)}
 
 
 def _atomic_save(path, save):
+    """save(tmp_path) writes the file; it appears under `path` only when complete."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
-    os.close(fd)
-    try:
+    with atomic_path(path, suffix=path.suffix) as tmp:
         save(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
     return path
 
 
