@@ -38,7 +38,7 @@ def plan(out: Path, small: bool, seed: int = 0) -> list:
     sim = ["sim", "--out", str(campus), "--seed", str(seed), "--demo-drives", str(n_demo)]
     if small:
         sim.append("--small")
-    epochs, steps = (3, 15) if small else (8, 50)
+    epochs, steps = (4, 25) if small else (8, 50)
     model = out / "model.onnx"
     return [
         Stage("campus", sim, [campus / "world.json", Path(test) / "truth.jsonl"]),

@@ -39,14 +39,20 @@ def write_report(out: Path, stages, small: bool, wall_s: float) -> Path:
                   f"{'up to date, skipped' if st.skipped else 'ran'} |")
     md.append("")
 
-    quality = _load(out / "labels" / "quality.json")
+    report = _load(out / "labels" / "labels-report.json") or {}
+    quality = report.get("quality")
     md += ["## 1. Labels inferred from trajectories", ""]
     if quality:
-        md.append("Agreement of the inferred partial labels with the synthetic campus's truth:")
+        a = quality["all"]
+        md += [f"{a['labelled']} of {a['frames']} frames labelled ({100 * a['labelled_fraction']:.1f} %; "
+               f"{100 * a['labelled_of_labelable']:.1f} % of the frames whose truth action is visible). "
+               "Against the synthetic campus's truth (targets: agreement ≥ 97 %, centre within 16 px ≥ 90 %):", "",
+               "| class | frames | agreement with truth action % | centre within 16 px % | px median | distance median m |",
+               "|---|---|---|---|---|---|"]
+        for name, q in [*quality["per_class"].items(), ("all", a)]:
+            md.append(f"| {name} | {q['labelled']} | {100 * q['agreement']:.1f} | {100 * q['within_cell']:.1f} | "
+                      f"{q['px_median']:.1f} | {q['dist_median']:.2f} |")
         md.append("")
-        md.append("```")
-        md.append(json.dumps(quality, indent=1)[:3000])
-        md.append("```")
     for png in sorted((out / "labels").glob("*.png"))[:3]:
         md.append(f"![{png.stem}]({_rel(out, png)})")
     overlays = sorted((out / "labels").rglob("overlay*/*.png"))[:4]
@@ -69,12 +75,9 @@ def write_report(out: Path, stages, small: bool, wall_s: float) -> Path:
     if curves.exists():
         md += ["## 3. Training", "", f"![learning curves]({_rel(out, curves)})", ""]
 
-    bench = _load(out / "bench" / "bench.json")
     md += ["## 4. On-robot runtime bench (daemon process → CAN bus → simulated drive controller)", ""]
-    if bench:
-        md.append("```")
-        md.append(json.dumps(bench, indent=1)[:4000])
-        md.append("```")
+    if (out / "bench" / "bench.md").exists():
+        md.append((out / "bench" / "bench.md").read_text())
     md.append("")
     path = out / "report.md"
     atomic_write_text(path, "\n".join(md) + "\n")
@@ -92,6 +95,11 @@ def summary_lines(out: Path):
                    f"distance L1 {t['distance_l1_m']:.2f} m")
     bench = _load(out / "bench" / "bench.json")
     if bench:
-        keys = [k for k in ("fps", "latency_ms_median", "latency_ms_p99", "frames_processed", "controller_frames")
-                if k in bench]
-        yield "bench     : " + ", ".join(f"{k} {bench[k]}" for k in keys)
+        steady = bench.get("steady", {})
+        parts = [f"frames processed {bench.get('frames_processed')}"]
+        parts += [f"{k} {v:.1f}" if isinstance(v, float) else f"{k} {v}" for k, v in steady.items()
+                  if not isinstance(v, (dict, list))][:6]
+        ctrl = bench.get("controller", {})
+        if isinstance(ctrl, dict):
+            parts += [f"controller {k} {v}" for k, v in ctrl.items() if isinstance(v, (int, float))][:4]
+        yield "bench     : " + ", ".join(parts)
