@@ -243,3 +243,19 @@ def test_network_files():
     vcan = read("80-vcan0.netdev")
     assert vcan["NetDev"]["Name"] == "vcan0" and vcan["NetDev"]["Kind"] == "vcan"
     assert read("80-vcan0.network")["Match"]["Name"] == "vcan0"
+
+
+def test_install_service_new_model_updates_the_kept_pin(tmp_path):
+    """Updating the model on a robot whose runtime.toml was edited: the edits stay, the pin follows."""
+    from runtime.config import load_config
+    from runtime.inference import sha256_file
+
+    first = save_model(tmp_path / "a.onnx", height=256, width=384)
+    root = _install(tmp_path, "--model", str(first))
+    conf = root / "etc/tracenet/runtime.toml"
+    conf.write_text(conf.read_text().replace("[filter]", "# edited on the robot\n[filter]"))
+    second = save_model(tmp_path / "b.onnx", height=256, width=320)
+    assert sha256_file(first) != sha256_file(second)
+    _install(tmp_path, "--model", str(second))
+    assert "# edited on the robot" in conf.read_text()
+    assert load_config(conf).model.sha256 == sha256_file(second)

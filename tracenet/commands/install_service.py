@@ -86,11 +86,22 @@ def run(args) -> int:
         ModelSession(args.model, warmup_runs=1)  # refuse to install a model the daemon would refuse
         dest = _stage(root, "/var/lib/tracenet/model.onnx")
         dest.parent.mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(args.model, dest)
+        from runtime.files import atomic_path
+
+        with atomic_path(dest, suffix=".onnx") as tmp:  # a running daemon never sees half a model
+            shutil.copyfile(args.model, tmp)
         written.append(dest)
-        text = re.sub(r'(?m)^sha256 = ""', f'sha256 = "{sha256_file(dest)}"', text, count=1)
+        pin = f'sha256 = "{sha256_file(dest)}"'
+        text = re.sub(r'(?m)^sha256 = ""', pin, text, count=1)
     if config_path.exists() and not args.force:
-        print(f"config: {config_path} kept (--force overwrites it)")
+        if args.model:  # the kept config must pin the model just installed, or the daemon refuses it
+            kept = re.sub(r'(?m)^sha256 = "[^"]*"', pin, config_path.read_text(), count=1)
+            from runtime.files import atomic_write_text
+
+            atomic_write_text(config_path, kept)
+            print(f"config: {config_path} kept, its [model] sha256 pin updated to the new model")
+        else:
+            print(f"config: {config_path} kept (--force overwrites it)")
     else:
         put(f"{confdir}/runtime.toml", text)
 
