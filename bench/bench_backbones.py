@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import statistics
 import sys
 import tempfile
@@ -63,13 +62,9 @@ def latency_ms(fn, x, repeats: int) -> tuple:
 
 
 def cpu_name() -> str:
-    try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown CPU"
+    from tracenet.machine import cpu_model
+
+    return cpu_model()
 
 
 def measure(repeats: int):

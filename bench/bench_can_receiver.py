@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import random
 import shutil
 import subprocess
@@ -33,15 +32,9 @@ from firmware_bridge.receiver import Receiver  # noqa: E402
 
 
 def machine() -> str:
-    model = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{model}, {os.cpu_count()} cores, Python {platform.python_version()}"
+    from tracenet.machine import describe
+
+    return describe(load=False)
 
 
 def random_frames(n: int, seed: int) -> list[tuple[int, can.Message]]:

@@ -57,12 +57,9 @@ def conv_gmacs(path, height=314, width=628) -> float:
 
 
 def machine() -> str:
-    name = platform.processor() or platform.machine()
-    for line in Path("/proc/cpuinfo").read_text().splitlines():
-        if line.startswith("model name"):
-            name = line.split(":", 1)[1].strip()
-            break
-    return f"{name}, {os.cpu_count()} logical CPUs, load average {os.getloadavg()[0]:.1f} at the start"
+    from tracenet.machine import describe
+
+    return describe(load=True)
 
 
 def latency_thirds(out: Path):

@@ -126,3 +126,16 @@ class DaemonThread:
 
 def with_camera(cfg, **values):
     return replace(cfg, camera=replace(cfg.camera, **values))
+
+
+def run_to_end(cfg, channel, timeout=5.0, settle=0.05, **daemon_kwargs):
+    """Run the daemon on a bounded source until it ends, with a BusTap listening throughout.
+    Returns (DaemonThread, BusTap); the tap is closed, its recorded frames stay readable."""
+    tap = BusTap(channel)
+    try:
+        with DaemonThread(cfg, **daemon_kwargs) as d:
+            d.thread.join(timeout)
+        time.sleep(settle)  # the last frames reach the tap
+    finally:
+        tap.close()
+    return d, tap

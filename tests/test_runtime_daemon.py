@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from tests.model_factory import save_model, white_frame, write_painted_drive
-from tests.runtime_harness import BusTap, DaemonThread, channel_name, make_config
+from tests.runtime_harness import BusTap, DaemonThread, channel_name, make_config, run_to_end
 
 H, W = 256, 384
 LEFT, STRAIGHT, RIGHT = (64, 160), (192, 48), (320, 160)
@@ -130,14 +130,8 @@ def test_stale_frames_are_never_driven_on(tmp_path, model):
     # deadline 0.5 ms: every frame is older than that once read and decoded
     cfg = make_config(model, drive(tmp_path / "d", [{"straight": STRAIGHT}] * 12), ch,
                       deadline={"stale_frame_ms": 0.5})
-    tap = BusTap(ch)
     sock, addr = _notify_socket(tmp_path)
-    try:
-        with DaemonThread(cfg, notifier=Notifier(addr, env={"WATCHDOG_USEC": "1000000"})) as d:
-            d.thread.join(5)
-        time.sleep(0.05)
-    finally:
-        tap.close()
+    d, tap = run_to_end(cfg, ch, timeout=5, notifier=Notifier(addr, env={"WATCHDOG_USEC": "1000000"}))
     st = d.daemon.stats()
     assert st["counts"]["processed"] == 0 and st["counts"]["stale"] >= 10
     assert all(c.direction == "stop" for _, c in tap.commands())
@@ -153,12 +147,7 @@ def test_corrupt_and_empty_frames_are_skipped(tmp_path, model):
     (root / "images" / "000006.png").write_bytes(b"")
     (root / "images" / "000007.png").write_bytes(np.random.default_rng(0).bytes(5000))
     cfg = make_config(model, root, ch)
-    tap = BusTap(ch)
-    try:
-        with DaemonThread(cfg) as d:
-            d.thread.join(6)
-    finally:
-        tap.close()
+    d, tap = run_to_end(cfg, ch, timeout=6, settle=0)
     st = d.daemon.stats()
     assert d.rc == 0 and st["camera"]["corrupt"] == 3 and st["counts"]["processed"] == 17
 
@@ -172,13 +161,7 @@ def test_inference_errors_stop_then_recover(tmp_path):
     for i in (10, 11, 12, 13):
         cv2.imwrite(str(root / "images" / f"{i:06d}.png"), white_frame(H, W))
     cfg = make_config(model, root, ch, deadline={"fault_hold_s": 0.2})
-    tap = BusTap(ch)
-    try:
-        with DaemonThread(cfg) as d:
-            d.thread.join(6)
-        time.sleep(0.05)
-    finally:
-        tap.close()
+    d, tap = run_to_end(cfg, ch, timeout=6)
     st = d.daemon.stats()
     assert d.rc == 0 and st["counts"]["model_errors"] == 4 and st["counts"]["processed"] == 26
     cmds = [c.direction for _, c in tap.commands()]
@@ -316,13 +299,7 @@ def test_non_finite_model_outputs_are_a_model_error(tmp_path):
     ch = channel_name()
     model = save_model(tmp_path / "nan.onnx", height=H, width=W, distances=(float("nan"), 6.0, 8.0))
     cfg = make_config(model, drive(tmp_path / "d", [{"straight": STRAIGHT}] * 10), ch)
-    tap = BusTap(ch)
-    try:
-        with DaemonThread(cfg) as d:
-            d.thread.join(5)
-        time.sleep(0.05)
-    finally:
-        tap.close()
+    d, tap = run_to_end(cfg, ch, timeout=5)
     assert d.rc == 0 and d.daemon.counts["model_errors"] == 10 and d.daemon.counts["processed"] == 0
     assert tap.commands() and all(c.direction == "stop" for _, c in tap.commands())
 
@@ -336,11 +313,5 @@ def test_python_can_own_configuration_is_honoured(tmp_path, model, monkeypatch):
     cfg = parse_config({"model": {"path": str(model), "warmup_runs": 1},
                         "camera": {"source": str(drive(tmp_path / "d", [{"straight": STRAIGHT}] * 8))}}, "test")
     assert cfg.can.bus == {}
-    tap = BusTap(ch)
-    try:
-        with DaemonThread(cfg) as d:
-            d.thread.join(5)
-        time.sleep(0.05)
-    finally:
-        tap.close()
+    d, tap = run_to_end(cfg, ch, timeout=5)
     assert d.rc == 0 and len(tap.commands()) >= 8 and tap.commands()[-1][1].direction == "stop"

@@ -2,11 +2,10 @@
 from __future__ import annotations
 
 import json
-import platform
-import shutil
 from pathlib import Path
 
 from runtime.files import atomic_write_text
+from tracenet.machine import describe
 
 
 def _load(path):
@@ -18,20 +17,12 @@ def _rel(out: Path, p: Path) -> str:
     return str(Path(p).resolve().relative_to(out.resolve()))
 
 
-def _cpu() -> str:
-    try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def write_report(out: Path, stages, small: bool, wall_s: float) -> Path:
     out = Path(out)
     md = [f"# TraceNet demo report{' (small)' if small else ''}", "",
-          f"Machine: {_cpu()}, {shutil.os.cpu_count()} cores. Wall time of this run: {wall_s / 60:.1f} min "
+          f"Machine: {describe(load=False)}. Wall time of this run: {wall_s / 60:.1f} min "
           "(skipped stages cost nothing).", "",
           "| stage | seconds | |", "|---|---|---|"]
     for st in stages:

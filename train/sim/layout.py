@@ -17,6 +17,13 @@ OCC_RES = 0.5   # m per cell of the placement raster
 
 
 # --- the road graph ---------------------------------------------------------------------
+
+def edge_frame(g, e):
+    """A road's ends a, b, its length, unit direction d (a -> b) and left normal nrm."""
+    a, b = g.pos(e.a), g.pos(e.b)
+    d = unit(b - a)
+    return a, b, float(np.linalg.norm(b - a)), d, np.array([-d[1], d[0]])
+
 def _angles_ok(graph: RoadGraph) -> bool:
     """No maneuver near the straight/turn threshold or a U-turn; at most one branch per side."""
     for n in graph.nodes:
@@ -222,10 +229,7 @@ def place_scenery(world: World, rng, route_nodes: list) -> None:
 
     # driveways and parking lots along edges, away from the nodes
     for e in g.edges:
-        a, b = g.pos(e.a), g.pos(e.b)
-        length = float(np.linalg.norm(b - a))
-        d = unit(b - a)
-        nrm = np.array([-d[1], d[0]])
+        a, b, length, d, nrm = edge_frame(g, e)
         margin_a = (max(x.width for x in g.incident(e.a)) / 2 + 9) if g.degree(e.a) >= 3 else 13
         margin_b = (max(x.width for x in g.incident(e.b)) / 2 + 9) if g.degree(e.b) >= 3 else 13
         if g.degree(e.a) == 1 or g.degree(e.b) == 1:
@@ -266,10 +270,7 @@ def place_scenery(world: World, rng, route_nodes: list) -> None:
     for e in g.edges:
         if e.width < 6.5 or g.degree(e.a) == 1 or g.degree(e.b) == 1:
             continue
-        a, b = g.pos(e.a), g.pos(e.b)
-        length = float(np.linalg.norm(b - a))
-        d = unit(b - a)
-        nrm = np.array([-d[1], d[0]])
+        a, b, length, d, nrm = edge_frame(g, e)
         for end, sgn in ((e.a, 1.0), (e.b, -1.0)):
             if g.degree(end) < 3 or rng.random() > 0.55:
                 continue
@@ -304,10 +305,7 @@ def place_scenery(world: World, rng, route_nodes: list) -> None:
     for e in g.edges:
         if rng.random() > 0.45:
             continue
-        a, b = g.pos(e.a), g.pos(e.b)
-        length = float(np.linalg.norm(b - a))
-        d = unit(b - a)
-        nrm = np.array([-d[1], d[0]])
+        a, b, length, d, nrm = edge_frame(g, e)
         side = rng.choice([-1.0, 1.0])
         off = e.width / 2 + rng.uniform(1.8, 3.0)
         kind = rng.choice(["hedge", "hedge", "wall", "fence"])
@@ -350,10 +348,7 @@ def place_scenery(world: World, rng, route_nodes: list) -> None:
     for e in g.edges:
         if rng.random() > 0.5:
             continue
-        a, b = g.pos(e.a), g.pos(e.b)
-        length = float(np.linalg.norm(b - a))
-        d = unit(b - a)
-        nrm = np.array([-d[1], d[0]])
+        a, b, length, d, nrm = edge_frame(g, e)
         step = rng.uniform(7, 12)
         for side in (-1.0, 1.0):
             off = e.width / 2 + rng.uniform(2.5, 4.0)
@@ -377,10 +372,7 @@ def place_scenery(world: World, rng, route_nodes: list) -> None:
     for e in g.edges:
         if rng.random() > 0.4:
             continue
-        a, b = g.pos(e.a), g.pos(e.b)
-        length = float(np.linalg.norm(b - a))
-        d = unit(b - a)
-        nrm = np.array([-d[1], d[0]])
+        a, b, length, d, nrm = edge_frame(g, e)
         side = rng.choice([-1.0, 1.0])
         for t in np.arange(8, length - 8, rng.uniform(18, 26)):
             p = a + d * t + nrm * side * (e.width / 2 + 0.8)
