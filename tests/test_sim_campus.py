@@ -159,3 +159,26 @@ def test_show_draws_frames_and_an_mp4(small, tmp_path):
     bad.write_text('{"affordances": []}\n')
     r = run_cli("show", str(drive), "--out", str(tmp_path / "show2"), "--labels", str(bad))
     assert r.returncode == 1 and "1 lines" in r.stderr
+
+
+def test_show_draws_tracenet_label_output(small, tmp_path):
+    """`tracenet show --labels` reads the labels.jsonl that `tracenet label` writes."""
+    import json
+
+    out, _ = small
+    r = run_cli("label", str(out / "demo_00"), "--out", str(tmp_path / "labels"))
+    assert r.returncode == 0, r.stderr
+    labels = tmp_path / "labels" / "demo_00" / "labels.jsonl"
+    first = json.loads(labels.read_text().splitlines()[0])
+    r = run_cli("show", str(out / "demo_00"), "--out", str(tmp_path / "show"), "--every", "1000",
+                "--labels", str(labels))
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "show" / "000000.png").exists()
+    if first["frame"] == 0:  # the label's square is drawn at its centre, in its class's colour
+        import cv2
+
+        img = cv2.imread(str(tmp_path / "show" / "000000.png"))
+        u, v = int(round(first["u"])), int(round(first["v"]))
+        patch = img[max(0, v - 8):v + 9, max(0, u - 8):u + 9].reshape(-1, 3)
+        colour = {"straight": (0, 200, 0), "left": (255, 0, 0), "right": (0, 0, 255)}[first["direction"]]
+        assert (patch == colour).all(axis=1).any()

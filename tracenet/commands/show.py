@@ -2,8 +2,8 @@
 HELP = "draw truth (and labels) on a drive's frames as PNGs and an MP4"
 DESCRIPTION = (
     "Draw a drive's ground truth on its frames (green straight, blue left, red right; squares at "
-    "the attention centres, distances in metres) and, with --labels, a labels JSONL (one object "
-    "per frame with 'affordances', like truth.jsonl) as hollow squares. Writes DIR/NNNNNN.png for "
+    "the attention centres, distances in metres) and, with --labels, the labels.jsonl that `tracenet label` wrote for this drive (or any "
+    "JSONL with one 'affordances' object per frame, like truth.jsonl) as hollow squares. Writes DIR/NNNNNN.png for "
     "every Nth frame and, with --mp4, DIR/<drive>.mp4.")
 
 
@@ -19,11 +19,29 @@ def add_arguments(p):
 
 
 def read_labels(path, n_frames):
-    """Rows of a labels JSONL, one per frame (like truth.jsonl); errors name the line."""
+    """Per-frame rows {'affordances': [...]} from either a truth-like JSONL (one object per frame)
+    or the labels.jsonl that `tracenet label` writes (one object per labelled frame, keyed by
+    'frame'); errors name the line."""
     import json
 
     from runtime.errors import TraceNetError
 
+    with open(path) as f:
+        first = next((ln for ln in f if ln.strip()), "")
+    try:
+        flat = "frame" in json.loads(first) and "direction" in json.loads(first)
+    except (json.JSONDecodeError, TypeError):
+        flat = False
+    if flat:
+        from train.labels.labelset import read_drive_labels
+
+        rows = [{"affordances": []} for _ in range(n_frames)]
+        for lab in read_drive_labels(path):
+            if lab["frame"] >= n_frames:
+                raise TraceNetError(f"{path}: label for frame {lab['frame']}, but the drive has {n_frames} frames")
+            rows[lab["frame"]] = {"affordances": [{"direction": lab["direction"], "visible": True, "u": lab["u"],
+                                                   "v": lab["v"], "distance_m": lab["distance_m"]}]}
+        return rows
     rows = []
     with open(path) as f:
         for n, line in enumerate(f, start=1):
