@@ -1,0 +1,46 @@
+"""The demo's stage runner: stages run through the real CLI, are skipped when current, redone when
+their command changes, when an upstream stage was redone, or with --fresh; a failing stage stops
+the run with its log's last line."""
+import pytest
+
+from tests.drive_factory import make_drive
+from tracenet.demo import Stage, run_stages
+
+
+def stages(drive, out, quick=True):
+    return [Stage("check", ["check", str(drive), *(["--quick"] if quick else [])], [drive / "poses.txt"]),
+            Stage("check-again", ["check", "--quick", str(drive)], [drive / "images.txt"])]
+
+
+def test_stages_run_then_skip_then_redo(tmp_path, capsys):
+    drive = make_drive(tmp_path / "d")
+    out = tmp_path / "out"
+    first = run_stages(out, stages(drive, out))
+    assert [s.skipped for s in first] == [False, False]
+    assert "frames" in (out / "logs" / "check.log").read_text()  # the CLI's own output, logged
+    again = run_stages(out, stages(drive, out))
+    assert [s.skipped for s in again] == [True, True]
+    changed = run_stages(out, stages(drive, out, quick=False))  # first stage's command changed
+    assert [s.skipped for s in changed] == [False, False]  # ... and everything after it is redone
+    fresh = run_stages(out, stages(drive, out), fresh=True)
+    assert [s.skipped for s in fresh] == [False, False]
+
+
+def test_failing_stage_stops_with_its_error(tmp_path):
+    out = tmp_path / "out"
+    bad = [Stage("check", ["check", str(tmp_path / "nope")], [tmp_path / "never"])]
+    with pytest.raises(RuntimeError, match=r"stage 'check' failed \(exit 1\): error: .*nope"):
+        run_stages(out, bad)
+    assert not (out / ".stages" / "check.json").exists()
+
+
+@pytest.mark.parametrize("small", [True, False])
+def test_every_planned_command_parses(tmp_path, small):
+    """A renamed or removed flag in any subcommand breaks the demo: catch it here, not after 15 minutes."""
+    from tracenet.cli import build_parser
+    from tracenet.demo import plan
+
+    parser = build_parser()
+    for st in plan(tmp_path, small):
+        args = parser.parse_args(st.args)
+        assert args.command == st.args[0]
