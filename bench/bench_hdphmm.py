@@ -17,7 +17,6 @@ import os
 os.environ.setdefault("OMP_NUM_THREADS", "1")  # one core: set before numpy loads its BLAS
 
 import argparse  # noqa: E402
-import itertools  # noqa: E402
 import platform  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
@@ -88,23 +87,8 @@ def bench_scale(n_drives=21, n_poses=10_000, sweeps=200, seed=0):
     }
 
 
-def regimes(means, sd, T, rng):
-    z = []
-    while len(z) < T:
-        k = int(rng.integers(len(means)))
-        if not z or k != z[-1]:
-            z += [k] * int(rng.integers(50, 200))
-    z = np.array(z[:T])
-    return np.asarray(means)[z] + rng.normal(0, sd, T), z
-
-
-def best_agreement(inferred, truth, k):
-    labs = np.unique(inferred)
-    n = max(len(labs), k)
-    conf = np.zeros((n, n))
-    for i, lab in enumerate(labs):
-        conf[i, :k] = np.bincount(truth[inferred == lab], minlength=k)
-    return max(conf[np.arange(n), list(p)].sum() for p in itertools.permutations(range(n))) / len(truth)
+regimes = S.regime_sequence
+best_agreement = S.relabelled_agreement
 
 
 def bench_recovery(seeds=3, T=3000):

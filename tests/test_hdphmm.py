@@ -5,29 +5,11 @@ import numpy as np
 import pytest
 
 from train.labels import hdphmm as H
+from train.labels import scripted as S
 
 
-def generate(means, sd, T, rng, lo=50, hi=200):
-    """A sequence of regimes with random lengths in [lo, hi), never the same regime twice in a row."""
-    z = []
-    while len(z) < T:
-        k = int(rng.integers(len(means)))
-        if z and k == z[-1]:
-            continue
-        z += [k] * int(rng.integers(lo, hi))
-    z = np.array(z[:T])
-    return np.asarray(means)[z] + rng.normal(0, sd, T), z
-
-
-def agreement(inferred, truth, k):
-    """Best one-to-one relabelling (all permutations: k <= 6 here) -> fraction of equal frames."""
-    labs = np.unique(inferred)
-    n = max(len(labs), k)
-    conf = np.zeros((n, n))
-    for i, lab in enumerate(labs):
-        conf[i, :k] = np.bincount(truth[inferred == lab], minlength=k)
-    best = max(conf[np.arange(n), list(p)].sum() for p in itertools.permutations(range(n)))
-    return best / len(truth)
+generate = S.regime_sequence
+agreement = S.relabelled_agreement
 
 
 def n_segments(z):

@@ -184,3 +184,31 @@ def write_scripted_drive(root, sd: ScriptedDrive, camera: Camera | None = None, 
     rows = truth_rows(sd, camera, paths) if truth else None
     write_drive(root, camera, sd.poses, sd.frame_times, paths, truth=rows, meta={"name": name or root.name})
     return root
+
+
+# --- generated regime sequences (for testing and benchmarking the HDP-HMM) ------------------
+def regime_sequence(means, sd, T, rng, lo=50, hi=200):
+    """A 1-D sequence of T samples from regimes with Gaussian emissions N(means[k], sd),
+    random run lengths in [lo, hi), never the same regime twice in a row -> (y, z)."""
+    z = []
+    while len(z) < T:
+        k = int(rng.integers(len(means)))
+        if z and k == z[-1]:
+            continue
+        z += [k] * int(rng.integers(lo, hi))
+    z = np.array(z[:T])
+    return np.asarray(means)[z] + rng.normal(0, sd, T), z
+
+
+def relabelled_agreement(inferred, truth, k):
+    """Best one-to-one relabelling of inferred states (all permutations: k <= 6) -> fraction of
+    frames equal to the truth."""
+    import itertools
+
+    labs = np.unique(inferred)
+    n = max(len(labs), k)
+    conf = np.zeros((n, n))
+    for i, lab in enumerate(labs):
+        conf[i, :k] = np.bincount(truth[inferred == lab], minlength=k)
+    best = max(conf[np.arange(n), list(p)].sum() for p in itertools.permutations(range(n)))
+    return best / len(truth)
