@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import torch
 
-from train.losses import (LossBalancer, TraceNetLoss, distance_loss, multilabel_loss, targets_to_torch,
-                          top1_loss)
+from train.losses import (LossBalancer, TraceNetLoss, distance_loss, multilabel_loss, pu_risk,
+                          targets_to_torch, top1_loss)
 from train.model import TraceNetConfig, build_model
 from train.views import PartialLabel, sample_views, stack_targets
 
@@ -40,6 +40,38 @@ def test_multilabel_averages_over_supervised_views_only():
     assert multilabel_loss(f, torch.zeros(3, 3)) is None
     # stable for large logits
     assert float(multilabel_loss(t([[-100.0, 0, 0]]), t([[1, 0, 0]]))) == pytest.approx(100.0)
+
+
+def test_pu_risk_hand_computed():
+    """Class 0: P = view 0, U = views 1, 2 -> max(0, mean_U sp(f) - prior sp(f_P)); class 1 has
+    no labelled positive and class 2 no unknown entry, so neither adds anything."""
+    sp = lambda x: math.log(1 + math.exp(x))  # noqa: E731
+    f = t([[2.0, 0.3, -1.0], [-1.0, 0.7, 0.5], [0.5, -2.0, 1.5]], grad=True)
+    y = t([[1, 0, -1], [0, -1, 1], [0, 0, 1]])
+    prior = 0.2  # 0.644 - 0.2 x 2.127 > 0: the term is active
+    expect = max(0.0, (sp(-1.0) + sp(0.5)) / 2 - prior * sp(2.0))
+    loss = pu_risk(f, y, prior)
+    assert expect > 0 and loss.item() == pytest.approx(expect, abs=1e-6)
+    loss.backward()
+    assert f.grad[:, 1].abs().sum() == 0 and f.grad[:, 2].abs().sum() == 0
+    assert f.grad[1, 0] > 0 and f.grad[0, 0] < 0  # unknowns pushed down, the positive's share up
+    # non-negative: with confident positives the U risk may not go below zero
+    assert pu_risk(t([[5.0], [-5.0]]), t([[1], [0]]), 0.99).item() >= 0.0
+    assert pu_risk(f, t([[0, 0, 0]] * 3), prior) is None  # no labelled positive at all
+
+
+def test_pu_prior_zero_is_the_papers_loss_and_positive_adds_the_pu_term():
+    out = {"ml": t([[2.0, 0.3, -1.0], [-1.0, 0.7, 0.5]]), "distance": t([[1.0, 0, 0], [0, 0, 0]]),
+           "top1": t([[1.0, 0, 0], [0, 0, 1.0]])}
+    tg = {"ml": t([[1, 0, 0], [0, 0, 1]]), "dist": t([[1.0, 0, 0], [0, 0, 0]]),
+          "dist_mask": t([[1, 0, 0], [0, 0, 0]]), "top1": torch.tensor([0, 2])}
+    _, plain, _ = TraceNetLoss(pu_prior=0.0)(out, tg)
+    _, pu, _ = TraceNetLoss(pu_prior=0.3)(out, tg)
+    assert plain["ml"] == pytest.approx(float(multilabel_loss(out["ml"], tg["ml"])))
+    assert pu["ml"] == pytest.approx(plain["ml"] + float(pu_risk(out["ml"], tg["ml"], 0.3)))
+    assert pu["ml"] > plain["ml"]
+    with pytest.raises(ValueError, match="pu_prior"):
+        TraceNetLoss(pu_prior=1.0)
 
 
 def test_distance_hand_computed():

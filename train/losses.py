@@ -7,6 +7,11 @@ distance_loss    sum mask_k |f_k - y_k| / sum mask_k      the mask says which ta
 top1_loss        softmax cross-entropy on views with a definite class; -1 (negative views) is
                  ignored.  The paper's form -sum_k sign(y_k)(y_k + 1) log p_k is 2 x this
                  (y_i = 1 weighs 2, y_k = -1 weighs 0), a constant the loss balancer absorbs.
+pu_risk          optional (--pu-prior pi > 0): the non-negative PU risk estimator (Kiryo et al.
+                 2017) on the unknown entries, the positive-unlabelled learning the paper cites
+                 (Elkan 2008, du Plessis 2014).  Unknown entries are NOT called negative: for
+                 class k they are taken as a mixture, a fraction pi_k positive, and only the
+                 negative risk that mixture implies, max(0, R_U^-(k) - pi R_P^-(k)), is added.
 LossBalancer     w_i proportional to 1 / (running magnitude of loss i) (paper: weights "set
                  reversely to the observed magnitude of three loss values").
 
@@ -30,6 +35,25 @@ def multilabel_loss(logits, y):
         return None
     per_view = (known * F.softplus(-y * logits)).sum(dim=1)  # log(1 + e^{-y f}), stable
     return per_view[views].mean()
+
+
+def pu_risk(logits, y, prior: float):
+    """Non-negative PU estimate of the negative-class risk from the unknown entries (y == 0).
+
+    logits, y (N, K).  Per class k with both labelled positives P (y = 1) and unknowns U
+    (y = 0) in the batch:  max(0, mean_U softplus(f) - prior * mean_P softplus(f)), i.e.
+    (1 - prior) x the risk of calling U's negatives negative, under "U holds positives like P
+    in proportion prior".  Summed over classes -> scalar, or None when no class qualifies."""
+    y = y.to(logits.dtype)
+    pos, unl = (y > 0).to(logits.dtype), (y == 0).to(logits.dtype)
+    n_pos, n_unl = pos.sum(0), unl.sum(0)                            # (K,)
+    ok = (n_pos > 0) & (n_unl > 0)
+    if not bool(ok.any()):
+        return None
+    neg_loss = F.softplus(logits)                                    # log(1 + e^f): loss if negative
+    r_u = (unl * neg_loss).sum(0) / n_unl.clamp(min=1)               # (K,)
+    r_p = (pos * neg_loss).sum(0) / n_pos.clamp(min=1)
+    return (torch.clamp(r_u - prior * r_p, min=0.0) * ok).sum()
 
 
 def distance_loss(pred, target, mask):
@@ -102,8 +126,11 @@ class TraceNetLoss:
     branches: which of "ml", "distance", "top1" train (the paper's ablations T / T+M / T+M+D
     are ("top1",), ("top1", "ml"), ("top1", "ml", "distance"))."""
 
-    def __init__(self, branches=("ml", "distance", "top1"), momentum: float = 0.99):
+    def __init__(self, branches=("ml", "distance", "top1"), momentum: float = 0.99, pu_prior: float = 0.0):
+        if not 0.0 <= pu_prior < 1.0:
+            raise ValueError(f"pu_prior {pu_prior}: must lie in [0, 1)")
         self.branches = tuple(branches)
+        self.pu_prior = float(pu_prior)
         self.balancer = LossBalancer(self.branches, momentum)
 
     def __call__(self, outputs: dict, targets: dict):
@@ -112,6 +139,10 @@ class TraceNetLoss:
         parts = {}
         if "ml" in self.branches:
             parts["ml"] = multilabel_loss(outputs["ml"], targets["ml"])
+            if self.pu_prior > 0 and parts["ml"] is not None:
+                pu = pu_risk(outputs["ml"], targets["ml"], self.pu_prior)
+                if pu is not None:
+                    parts["ml"] = parts["ml"] + pu
         if "distance" in self.branches:
             parts["distance"] = distance_loss(outputs["distance"], targets["dist"], targets["dist_mask"])
         if "top1" in self.branches:

@@ -47,6 +47,7 @@ class TrainConfig:
     class_balanced: bool = True
     views: str = "SPN"               # ablation: which view kinds (S / P / N)
     branches: str = "T+M+D"          # ablation: T / T+M / T+M+D
+    pu_prior: float = 0.0            # > 0: nnPU risk on the unknown multi-label entries (losses.pu_risk)
     augment: str = "light"           # train.augment preset: none / light / strong
     val_fraction: float = 0.1        # labelled frames held out (by contiguous blocks) for validation
     threads: int = 0                 # torch intra-op threads (0: leave torch's default)
@@ -213,7 +214,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path
         augmenter = Augmenter(cfg.augment)
     sampler = ViewSampler(store, train_ex, mcfg.view_size, tuple(cfg.views), True, cfg.class_balanced,
                           augmenter, mcfg.mean, mcfg.std)
-    loss_fn = TraceNetLoss(cfg.branch_names())
+    loss_fn = TraceNetLoss(cfg.branch_names(), pu_prior=cfg.pu_prior)
     # Before the optimiser exists, so its state lives where the weights do.
     # channels_last: oneDNN's depthwise convolutions are ~1.6x faster than NCHW on CPU,
     # forward and backward (measured on this machine; docs/benchmarks.md).

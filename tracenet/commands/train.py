@@ -12,6 +12,8 @@ def add_arguments(p):
     p.add_argument("--width", type=float, default=1.0, help="width multiplier of the light backbones")
     p.add_argument("--pretrained", default=None,
                    help="'imagenet' (weights shipped in an installed package) or a local state-dict file")
+    p.add_argument("--trunk-blocks", type=int, default=0,
+                   help="efficientnet_lite0: keep the first N of its 11 MBConv blocks (10: 0.90 GMAC; 0: all)")
     p.add_argument("--epochs", type=int, default=10)
     p.add_argument("--steps", type=int, default=100, help="steps per epoch")
     p.add_argument("--batch", type=int, default=32, help="views per step and process")
@@ -20,6 +22,8 @@ def add_arguments(p):
     p.add_argument("--views", default="SPN", help="view kinds for the ablations: any of S, P, N")
     p.add_argument("--branches", default="T+M+D", help="T, T+M or T+M+D")
     p.add_argument("--augment", default="light", help="none | light | strong")
+    p.add_argument("--pu-prior", type=float, default=0.0,
+                   help="> 0: treat unknown classes as positive-unlabelled with this prior (nnPU); 0: the paper's loss")
     p.add_argument("--straight-keep", type=float, default=1 / 6, help="fraction of straight frames kept")
     p.add_argument("--no-balance", action="store_true", help="sample frames uniformly, not class-balanced")
     p.add_argument("--threads", type=int, default=0, help="torch threads (default: torch's choice)")
@@ -44,12 +48,13 @@ def run(args) -> int:
     if not set(args.views) <= set("SPN") or not args.views:
         raise ValueError(f"--views '{args.views}': use letters from S, P, N")
     pretrained = None if args.pretrained in (None, "none") else args.pretrained
-    model = {"backbone": args.backbone, "width_mult": args.width, "pretrained": pretrained}
+    model = {"backbone": args.backbone, "width_mult": args.width, "pretrained": pretrained,
+             "trunk_blocks": args.trunk_blocks}
     cfg = TrainConfig(labels=str(labels), out=args.out, epochs=args.epochs, steps_per_epoch=args.steps,
                       batch_size=args.batch, lr=args.lr, seed=args.seed, straight_keep=args.straight_keep,
                       class_balanced=not args.no_balance, views=args.views, branches=args.branches,
                       augment=args.augment, threads=args.threads, hold_out=tuple(args.hold_out),
-                      freeze_blocks=args.freeze_blocks, model=model)
+                      freeze_blocks=args.freeze_blocks, pu_prior=args.pu_prior, model=model)
     cfg.branch_names()
     last = train(cfg, resume=args.resume, progress=not args.quiet)
     print(f"checkpoint: {last}")

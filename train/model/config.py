@@ -18,6 +18,7 @@ class TraceNetConfig:
     backbone: str = "mobilenetv2"      # "vgg16" | "mobilenetv2" | "efficientnet_lite0"
     width_mult: float = 1.0            # channel multiplier of the light backbones (vgg16 ignores it)
     pretrained: str | None = None      # what the backbone weights started from (see backbones/__init__)
+    trunk_blocks: int = 0              # efficientnet_lite0: keep the first N MBConv blocks (0: all 11)
     classes: tuple = CLASSES           # order of the K channels of every head
     view_size: int = 224               # side of a training view; the distance head spans exactly one
     safe_zone_hw: tuple = (90, 160)    # (h, w) box around the attention centre (paper: 90 x 160)
@@ -38,6 +39,8 @@ class TraceNetConfig:
         zh, zw = self.safe_zone_hw
         if not (0 < zh < self.view_size and 0 < zw < self.view_size):
             raise TraceNetError(f"safe zone {self.safe_zone_hw} must be smaller than the view {self.view_size}")
+        if self.trunk_blocks and self.backbone != "efficientnet_lite0":
+            raise TraceNetError(f"trunk_blocks applies to efficientnet_lite0 only, not {self.backbone}")
         if self.width_mult <= 0:
             raise TraceNetError(f"width_mult must be positive, got {self.width_mult}")
 

@@ -148,6 +148,7 @@ class MBConv(nn.Module):
         self.depthwise = ConvBNAct(mid, mid, kernel, stride, groups=mid, padding=padding)
         self.project = ConvBNAct(mid, cout, 1, act=False, padding=padding)
         self.residual = stride == 1 and cin == cout
+        self.stride, self.out_channels = stride, cout
 
     def forward(self, x):
         y = self.expand(x) if self.expand is not None else x
@@ -172,7 +173,7 @@ class ImageNetToLiteInput(nn.Module):
 class EfficientNetLite(nn.Module):
     """Stem + MBConv stages, with the project's backbone interface (out_channels, stride, offset)."""
 
-    def __init__(self, stages=LITE0_STAGES[:STRIDE16_STAGES], padding="tf_static"):
+    def __init__(self, stages=LITE0_STAGES[:STRIDE16_STAGES], padding="tf_static", max_blocks: int = 0):
         super().__init__()
         self.padding = padding
         self.input_adapter = ImageNetToLiteInput()
@@ -182,6 +183,15 @@ class EfficientNetLite(nn.Module):
             for i in range(st.repeats):
                 blocks.append(MBConv(cin, st.channels, st.expand, st.kernel, st.stride if i == 0 else 1, padding))
                 cin = st.channels
+        if max_blocks:
+            # Keep the first max_blocks blocks (the pretrained key table numbers blocks from the
+            # input, so the kept ones load unchanged).  Only trailing stride-1 residual blocks may
+            # go: they refine features without moving them, the stride must stay 16.
+            if not 0 < max_blocks <= len(blocks) or any(b.stride != 1 or not b.residual for b in blocks[max_blocks:]):
+                first = sum(st.repeats for st in stages[:-1]) + 1
+                raise TraceNetError(f"trunk_blocks {max_blocks}: keep between {first} and {len(blocks)} blocks "
+                                    "(only the last stage's residual blocks can be dropped)")
+            blocks, cin = blocks[:max_blocks], blocks[max_blocks - 1].out_channels
         self.blocks = nn.Sequential(*blocks)
         self.out_channels = cin
         self.stride, self.offset = _stride_and_offset(self)
@@ -343,9 +353,11 @@ def apply_pretrained(model: nn.Module, pretrained, load: bool = True):
     return model
 
 
-def efficientnet_lite0(pretrained="imagenet", padding="tf_static", load: bool = True) -> EfficientNetLite:
-    """The stride-16 backbone; ``pretrained``: "imagenet" (packaged), None (scratch) or a file path."""
-    return apply_pretrained(EfficientNetLite(LITE0_STAGES[:STRIDE16_STAGES], padding), pretrained, load)
+def efficientnet_lite0(pretrained="imagenet", padding="tf_static", load: bool = True,
+                       blocks: int = 0) -> EfficientNetLite:
+    """The stride-16 backbone; ``pretrained``: "imagenet" (packaged), None (scratch) or a file path;
+    ``blocks`` > 0 keeps only the first that many MBConv blocks (EfficientNetLite)."""
+    return apply_pretrained(EfficientNetLite(LITE0_STAGES[:STRIDE16_STAGES], padding, blocks), pretrained, load)
 
 
 def build_efficientnet_lite0(cfg, load_pretrained: bool = True) -> EfficientNetLite:
@@ -353,4 +365,4 @@ def build_efficientnet_lite0(cfg, load_pretrained: bool = True) -> EfficientNetL
     if getattr(cfg, "width_mult", 1.0) != 1.0:
         raise TraceNetError(f"efficientnet_lite0 has a fixed width (its pretrained weights); "
                             f"width_mult must be 1.0, got {cfg.width_mult}")
-    return efficientnet_lite0(cfg.pretrained, load=load_pretrained)
+    return efficientnet_lite0(cfg.pretrained, load=load_pretrained, blocks=getattr(cfg, "trunk_blocks", 0))
