@@ -160,3 +160,19 @@ def test_ablation_leaves_branches_with_zero_not_missing_gradients():
     assert all(p.grad is not None for p in net.parameters())   # what DDP needs
     assert all(float(p.grad.abs().sum()) == 0 for p in net.distance.parameters())
     assert any(float(p.grad.abs().sum()) > 0 for p in net.top1.parameters())
+
+
+def test_outside_zone_loss_hand_computed():
+    from train.losses import outside_zone_loss
+
+    att = torch.zeros(2, 3, 2, 2)
+    att[0, 1] = t([[4.0, -1.0], [0.5, 9.0]])   # view 0, class 1: cell (1, 1) is in the zone
+    att[1, 0] = t([[3.0, 3.0], [3.0, 3.0]])    # view 1 has no class: ignored
+    mask = t([[[1, 1], [1, 0]], [[1, 1], [1, 1]]])
+    loss = outside_zone_loss(att.requires_grad_(), mask, torch.tensor([1, -1]))
+    assert loss.item() == pytest.approx(math.log(1 + math.exp(4.0)), abs=1e-6)  # max over masked = 4
+    loss.backward()
+    g = att.grad
+    assert g[0, 1, 0, 0] > 0 and g[0, 1].abs().sum() == g[0, 1, 0, 0]  # only the masked argmax moves
+    assert g[1].abs().sum() == 0
+    assert outside_zone_loss(att, mask, torch.tensor([-1, -1])) is None

@@ -126,3 +126,16 @@ def test_frozen_blocks_do_not_change(tmp_path):
     later = [names[id(p)] for p in first[2].parameters()]
     assert frozen and all(torch.equal(init[k], trained[k]) for k in frozen)
     assert any(not torch.equal(init[k], trained[k]) for k in later)
+
+
+def test_zone_negatives_and_pu_prior_train_and_are_recorded(tmp_path):
+    """The two opt-in supervisions run end to end, change the weights, and land in the checkpoint."""
+    plain = train(cfg(tmp_path, "plain", epochs=1), progress=False)
+    extra = train(cfg(tmp_path, "extra", epochs=1, zone_negatives=True, pu_prior=0.3), progress=False)
+    p = read_payload(extra)
+    assert p["extra"]["train_config"]["zone_negatives"] is True
+    assert p["extra"]["train_config"]["pu_prior"] == 0.3
+    rows = list(csv.DictReader(open(tmp_path / "extra" / "metrics.csv")))
+    assert float(rows[0]["loss_ml"]) > 0
+    a, b = weights(plain), weights(extra)
+    assert any(not torch.equal(a[k], b[k]) for k in a if k.startswith("attention."))

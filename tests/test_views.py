@@ -158,3 +158,57 @@ def test_downsample_straight_keeps_turns_and_a_sixth_of_straight():
     np.testing.assert_array_equal(kept, downsample_straight(classes, keep=1 / 6, seed=7))
     assert not np.array_equal(kept, downsample_straight(classes, keep=1 / 6, seed=8))
     assert len(downsample_straight(classes, keep=1.0)) == len(classes)
+
+
+# --- outside-the-safe-zone cells (TrainConfig.zone_negatives) ---------------------------
+
+def test_outside_zone_cells_marks_exactly_the_cells_beyond_the_grown_zone():
+    from train.views import outside_zone_cells
+
+    # 64-px view, stride 16: cell centres at 8, 24, 40, 56; the zone covers x 20..44, y 0..30
+    m = outside_zone_cells((20, 0, 44, 30), 64, 16, (8.0, 8.0), margin=0.0)
+    expect = np.ones((4, 4), bool)
+    expect[0:2, 1:3] = False  # rows centred 8, 24 and columns centred 24, 40 lie in the zone
+    assert np.array_equal(m, expect)
+    grown = outside_zone_cells((20, 0, 44, 30), 64, 16, (8.0, 8.0), margin=16.0)
+    assert not grown[:3, :].any() and grown[3].all()  # columns 8..56 and rows up to 46 now inside
+
+
+def test_sampler_zone_masks_never_cover_the_attention_centre():
+    """Under strong augmentation (shift / scale / roll of P views) the cell holding the label's
+    attention centre is never called negative, N views carry no mask, S / P views name their class."""
+    from train.augment import Augmenter
+    from train.dataset import Example, ViewSampler
+
+    class Store:
+        def image(self, d, f):
+            return np.full((314, 628, 3), 90, np.uint8)
+
+    rng = np.random.default_rng(0)
+    labels = [PartialLabel(c, float(rng.uniform(40, 588)), float(rng.uniform(60, 250)), 5.0)
+              for c in (0, 1, 2) for _ in range(10)]
+    exs = [Example(0, i, lab) for i, lab in enumerate(labels)]
+    sampler = ViewSampler(Store(), exs, 224, mirror=False, augmenter=Augmenter("strong"),
+                          zone_negatives=(16, (7.5, 7.5), 16.0))
+    seen = set()
+    for _ in range(6):
+        x, t, kinds = sampler.batch(rng, 16)
+        assert t["out_mask"].shape == (16, 14, 14)
+        for i, k in enumerate(kinds):
+            seen.add(k)
+            if k == "N":
+                assert int(t["out_cls"][i]) == -1 and float(t["out_mask"][i].sum()) == 0
+            else:
+                assert int(t["out_cls"][i]) == int(t["top1"][i])
+                assert 0 < float(t["out_mask"][i].sum()) < 14 * 14
+    assert seen == {"S", "P", "N"}
+    # the cell of the centre itself: standard views are not warped, so check it exactly there
+    for lab in labels:
+        from train.views import outside_zone_cells, safe_zone, standard_view
+
+        x0, y0 = standard_view((314, 628), lab, 224)
+        zx0, zy0, zx1, zy1 = safe_zone((314, 628), lab)
+        m = outside_zone_cells((zx0 - x0, zy0 - y0, zx1 - x0, zy1 - y0), 224, 16, (7.5, 7.5), 16.0)
+        r, c = int((lab.v - y0) // 16), int((lab.u - x0) // 16)
+        if 0 <= r < 14 and 0 <= c < 14:
+            assert not m[r, c]

@@ -16,7 +16,8 @@ import torch
 
 from runtime.drivelog import read_drive
 from train.model.config import CLASSES
-from train.views import KINDS, PartialLabel, crop, mirror_image, mirror_label, sample_views, stack_targets
+from train.views import (KINDS, PartialLabel, crop, mirror_image, mirror_label, outside_zone_cells, safe_zone,
+                         sample_views, stack_targets)
 
 
 @dataclass(frozen=True)
@@ -65,7 +66,10 @@ class ViewSampler:
     """Draws batches of views; deterministic given the numpy Generator passed to `batch`."""
 
     def __init__(self, store: FrameStore, examples, view_size=224, kinds=KINDS, mirror=True,
-                 class_balanced=True, augmenter=None, mean=(0.485, 0.456, 0.406), std=(0.229, 0.224, 0.225)):
+                 class_balanced=True, augmenter=None, mean=(0.485, 0.456, 0.406), std=(0.229, 0.224, 0.225),
+                 zone_negatives=None, zone_hw=(90, 160)):
+        """zone_negatives: None (the paper's supervision), or (stride, (cell x offset, cell y
+        offset), margin px) to add the outside-the-safe-zone cell masks of S / P views."""
         if not examples:
             raise ValueError("no labelled frames to train on")
         self.store, self.examples, self.size = store, list(examples), view_size
@@ -78,6 +82,7 @@ class ViewSampler:
 
             self.augmenter_fixed = type(augmenter)(replace(augmenter.config, geometric_prob=0.0))
         self.mean, self.std = mean, std
+        self.zone_negatives, self.zone_hw = zone_negatives, tuple(zone_hw)
         cls = np.array([e.label.cls for e in self.examples])
         self.by_class = [np.flatnonzero(cls == c) for c in range(len(CLASSES))]
         self.class_balanced = class_balanced
@@ -93,22 +98,33 @@ class ViewSampler:
         return self.examples[int(rng.integers(len(self.examples)))]
 
     def batch(self, rng, n: int):
-        crops, views = [], []
+        crops, views, outside = [], [], []
         while len(views) < n:
             ex = self._draw_example(rng)
             img, label = self.store.image(ex.drive, ex.frame), ex.label
             if self.mirror and rng.random() < 0.5:
                 img, label = mirror_image(img), mirror_label(label, img.shape[1])
             kind = self.kinds[rng.integers(len(self.kinds))]
-            got = sample_views(img.shape[:2], label, rng, kinds=(kind,), size=self.size)
+            got = sample_views(img.shape[:2], label, rng, kinds=(kind,), size=self.size, zone_hw=self.zone_hw)
             if not got:  # a negative view that does not fit this frame
                 continue
             view = got[0]
             pixels = crop(img, view)
+            zone = None
+            if self.zone_negatives is not None and view.kind in ("S", "P"):
+                zx0, zy0, zx1, zy1 = safe_zone(img.shape[:2], label, self.zone_hw)
+                zone = np.array([[zx0, zy0], [zx1, zy0], [zx0, zy1], [zx1, zy1]], float) - (view.x0, view.y0)
             if self.augmenter is not None:
                 aug = self.augmenter_fixed if view.kind == "S" else self.augmenter
-                pixels, _ = aug(np.ascontiguousarray(pixels), rng)
+                pixels, zone = aug(np.ascontiguousarray(pixels), rng, zone)  # the zone moves with the pixels
+            if zone is not None:
+                stride, offset, margin = self.zone_negatives
+                box = (*zone.min(axis=0), *zone.max(axis=0))  # corners -> (x0, y0, x1, y1)
+                outside.append(outside_zone_cells(box, self.size, stride, offset, margin))
+            else:
+                outside.append(None)
             crops.append(np.ascontiguousarray(pixels))
             views.append(view)
-        targets = {k: torch.from_numpy(v) for k, v in stack_targets(views).items()}
+        stacked = stack_targets(views, outside if self.zone_negatives is not None else None)
+        targets = {k: torch.from_numpy(v) for k, v in stacked.items()}
         return to_tensor(crops, self.mean, self.std), targets, [v.kind for v in views]

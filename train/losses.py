@@ -37,6 +37,22 @@ def multilabel_loss(logits, y):
     return per_view[views].mean()
 
 
+def outside_zone_loss(attention, out_mask, out_cls):
+    """The partial negative of the cells outside a view's safe zone (views.outside_zone_cells).
+
+    attention (N, K, n, n) logits, out_mask (N, n, n) in {0, 1}, out_cls (N,) class or -1.
+    Per view with a class: log(1 + exp(max over the masked cells of that class's map)), i.e.
+    the multi-label loss with y = -1 on that region; mean over such views -> scalar or None."""
+    views = out_cls >= 0
+    if not bool(views.any()):
+        return None
+    idx = torch.nonzero(views).squeeze(1)                            # (V,)
+    maps = attention[idx, out_cls[idx]]                              # (V, n, n) the assigned class
+    mask = out_mask[idx].to(maps.dtype)
+    masked = maps.masked_fill(mask <= 0, float("-inf")).flatten(1)   # (V, n*n)
+    return F.softplus(masked.amax(dim=1)).mean()
+
+
 def pu_risk(logits, y, prior: float):
     """Non-negative PU estimate of the negative-class risk from the unknown entries (y == 0).
 
@@ -139,6 +155,10 @@ class TraceNetLoss:
         parts = {}
         if "ml" in self.branches:
             parts["ml"] = multilabel_loss(outputs["ml"], targets["ml"])
+            if "out_cls" in targets and "attention" in outputs:
+                out = outside_zone_loss(outputs["attention"], targets["out_mask"], targets["out_cls"])
+                if out is not None:
+                    parts["ml"] = out if parts["ml"] is None else parts["ml"] + out
             if self.pu_prior > 0 and parts["ml"] is not None:
                 pu = pu_risk(outputs["ml"], targets["ml"], self.pu_prior)
                 if pu is not None:

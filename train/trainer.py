@@ -47,6 +47,8 @@ class TrainConfig:
     class_balanced: bool = True
     views: str = "SPN"               # ablation: which view kinds (S / P / N)
     branches: str = "T+M+D"          # ablation: T / T+M / T+M+D
+    zone_negatives: bool = False     # S / P views: cells outside the safe zone negative for the class
+    zone_margin: float = 16.0        # ... pixels the zone grows by before that (edge cells stay unknown)
     pu_prior: float = 0.0            # > 0: nnPU risk on the unknown multi-label entries (losses.pu_risk)
     augment: str = "light"           # train.augment preset: none / light / strong
     val_fraction: float = 0.1        # labelled frames held out (by contiguous blocks) for validation
@@ -212,8 +214,12 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path
         from train.augment import Augmenter
 
         augmenter = Augmenter(cfg.augment)
+    zone_neg = None
+    if cfg.zone_negatives:
+        att = model.layout((mcfg.view_size, mcfg.view_size)).attention  # cell centres of a view
+        zone_neg = (att.stride, (att.offset, att.row_offset), cfg.zone_margin)
     sampler = ViewSampler(store, train_ex, mcfg.view_size, tuple(cfg.views), True, cfg.class_balanced,
-                          augmenter, mcfg.mean, mcfg.std)
+                          augmenter, mcfg.mean, mcfg.std, zone_neg, mcfg.safe_zone_hw)
     loss_fn = TraceNetLoss(cfg.branch_names(), pu_prior=cfg.pu_prior)
     # Before the optimiser exists, so its state lives where the weights do.
     # channels_last: oneDNN's depthwise convolutions are ~1.6x faster than NCHW on CPU,

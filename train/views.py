@@ -15,6 +15,14 @@ and carry exactly the supervision the paper gives each kind (absent classes: unk
     P        +1        0        -               c
     N        -1        0        -               -1 (none)
 
+Optional (TrainConfig.zone_negatives): S and P views also say where the assigned class is NOT.
+The cells of the view whose centres lie outside the safe zone (grown by a margin) are the
+region "away from the assigned attention centre" that the paper's negative views take whole;
+`outside_zone_cells` marks them, and the loss gives the max over them a partial negative for
+the assigned class only (other classes stay unknown).  At test time the max runs over the whole
+image, so the map must be low everywhere but at the turn: these cells teach that where the
+paper's crops cannot reach (below and beside a zone near the image centre).
+
 Everything here is numpy on pixel coordinates (x right, y down, (0, 0) the top-left pixel);
 the training loop crops / resizes with `crop`.
 """
@@ -87,6 +95,21 @@ def targets_for(kind: str, label: PartialLabel, k: int = len(CLASSES)) -> dict:
     return {"ml": ml, "dist": dist, "dist_mask": dist_mask, "top1": top1}
 
 
+def outside_zone_cells(zone_xyxy, view_size: int, stride: int, offset_xy, margin: float) -> np.ndarray:
+    """(n, n) bool, n = view_size // stride: cells of a view whose centre lies outside the zone.
+
+    zone_xyxy: the safe zone in the view's pixels (may reach outside the view); offset_xy: pixel
+    centre of cell (0, 0) (the model's attention offset / row offset for a view); margin: pixels
+    the zone grows by on every side, so cells that straddle its edge stay unknown."""
+    n = view_size // stride
+    cx = offset_xy[0] + stride * np.arange(n)                      # (n,) column centres
+    cy = offset_xy[1] + stride * np.arange(n)                      # (n,) row centres
+    x0, y0, x1, y1 = zone_xyxy
+    inside_x = (cx >= x0 - margin) & (cx <= x1 + margin)
+    inside_y = (cy >= y0 - margin) & (cy <= y1 + margin)
+    return ~(inside_y[:, None] & inside_x[None, :])                # (n, n) rows x cols
+
+
 def standard_view(image_hw, label: PartialLabel, size: int = 224) -> tuple:
     h, w = image_hw
     return int(np.clip(round(label.u - size / 2), 0, w - size)), h - size
@@ -149,12 +172,21 @@ def crop(image: np.ndarray, view: View) -> np.ndarray:
     return image[y0:y1, x0:x1]
 
 
-def stack_targets(views) -> dict:
-    """Batch the targets of views: ml / dist / dist_mask (N, K) float32, top1 (N,) int64."""
-    return {"ml": np.stack([v.targets["ml"] for v in views]),
-            "dist": np.stack([v.targets["dist"] for v in views]),
-            "dist_mask": np.stack([v.targets["dist_mask"] for v in views]),
-            "top1": np.array([v.targets["top1"] for v in views], np.int64)}
+def stack_targets(views, outside=None) -> dict:
+    """Batch the targets of views: ml / dist / dist_mask (N, K) float32, top1 (N,) int64; with
+    `outside` (one (n, n) bool mask or None per view) also out_mask (N, n, n) float32 and
+    out_cls (N,) int64: the class the masked cells are negative for, -1 for none."""
+    t = {"ml": np.stack([v.targets["ml"] for v in views]),
+         "dist": np.stack([v.targets["dist"] for v in views]),
+         "dist_mask": np.stack([v.targets["dist_mask"] for v in views]),
+         "top1": np.array([v.targets["top1"] for v in views], np.int64)}
+    if outside is not None:
+        n = next((m.shape[0] for m in outside if m is not None), 1)
+        t["out_mask"] = np.stack([np.zeros((n, n), np.float32) if m is None else m.astype(np.float32)
+                                  for m in outside])
+        t["out_cls"] = np.array([-1 if m is None or not m.any() else int(np.argmax(v.targets["ml"]))
+                                 for v, m in zip(views, outside)], np.int64)
+    return t
 
 
 # --- augmentation and imbalance ---------------------------------------------------------
