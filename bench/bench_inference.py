@@ -37,7 +37,9 @@ sys.path.insert(0, str(REPO))
 
 H, W = 314, 628
 SECTION = "## Full-image inference: ONNX Runtime vs torch eager (bench/bench_inference.py)"
-LIGHT = [("mobilenetv2", 1.0), ("mobilenetv2", 0.75), ("mobilenetv2", 0.5), ("efficientnet_lite0", 1.0)]
+# "name@N": TraceNetConfig.trunk_blocks = N (efficientnet_lite0 without its last residual block(s))
+LIGHT = [("mobilenetv2", 1.0), ("mobilenetv2", 0.75), ("mobilenetv2", 0.5), ("efficientnet_lite0", 1.0),
+         ("efficientnet_lite0@10", 1.0), ("efficientnet_lite0@9", 1.0)]
 BASELINE = ("vgg16", 1.0)
 
 
@@ -120,7 +122,9 @@ def _random_net(backbone, width):
     from train.model import TraceNetConfig, build_model
 
     torch.manual_seed(0)
-    net = build_model(TraceNetConfig(backbone=backbone, width_mult=width), load_pretrained=False)
+    name, _, blocks = backbone.partition("@")
+    net = build_model(TraceNetConfig(backbone=name, width_mult=width, trunk_blocks=int(blocks or 0)),
+                      load_pretrained=False)
     for m in net.modules():  # BatchNorm statistics of random frames: unit-scale activations
         if isinstance(m, torch.nn.BatchNorm2d):
             m.reset_running_stats()

@@ -212,3 +212,26 @@ def test_sampler_zone_masks_never_cover_the_attention_centre():
         r, c = int((lab.v - y0) // 16), int((lab.u - x0) // 16)
         if 0 <= r < 14 and 0 <= c < 14:
             assert not m[r, c]
+
+
+def test_oracle_targets_fill_unknowns_from_truth_and_follow_the_mirror():
+    from train.dataset import oracle_targets
+    from train.views import View, targets_for
+
+    row = {"affordances": [{"direction": "left", "u": 100.0, "v": 150.0, "visible": True},
+                           {"direction": "straight", "u": 250.0, "v": 140.0, "visible": True}]}
+    lab = PartialLabel(CLASSES.index("left"), 100.0, 150.0, 0.0)
+    s = View("S", 0, 90, 224, targets_for("S", lab))  # x 0..224: holds left's zone, not straight's
+    oracle_targets(s, row, lab.cls)
+    assert list(s.targets["ml"]) == [0.0, 1.0, -1.0]   # straight's zone straddles the edge; right absent
+    far = View("S", 400, 90, 224, targets_for("S", PartialLabel(0, 500.0, 150.0, 15.0)))
+    oracle_targets(far, row, 0)
+    assert list(far.targets["ml"]) == [1.0, -1.0, -1.0]  # left's zone is disjoint from x 400..624
+    # mirrored frame (width 640): truth's left is now right, at u = 539
+    m = View("P", 400, 90, 224, targets_for("P", PartialLabel(0, 500.0, 150.0, 15.0)))
+    oracle_targets(m, row, 0, mirror_width=640)
+    assert list(m.targets["ml"]) == [1.0, -1.0, 1.0]
+    hidden = {"affordances": [{"direction": "right", "visible": False}]}
+    v = View("N", 0, 0, 224, targets_for("N", lab))
+    oracle_targets(v, hidden, lab.cls)
+    assert list(v.targets["ml"]) == [-1.0, -1.0, 0.0]  # invisible: unknown; the assigned class keeps -1

@@ -55,6 +55,45 @@ def examples_from_labels(index_path):
     return paths, examples
 
 
+def oracle_targets(view, truth_row: dict, assigned: int, mirror_width=None, zone_hw=(90, 160)) -> None:
+    """Complete the view's multi-label target in place from the frame's truth (the oracle).
+
+    The assigned class keeps the view's own target.  Every other class: absent from the frame's
+    truth -> -1; present with a visible centre whose safe zone lies inside the view -> +1; whose
+    zone is disjoint from the view -> -1 (as a negative view); otherwise (or invisible) unknown.
+    mirror_width: the frame was mirrored (left <-> right, u -> W - 1 - u)."""
+    ml = view.targets["ml"]
+    x0, y0, x1, y1 = view.box
+    zh, zw = zone_hw
+    present = {}
+    for a in truth_row.get("affordances", []):
+        name = a["direction"]
+        if mirror_width is not None:
+            name = {"left": "right", "right": "left"}.get(name, name)
+        if name in CLASSES:
+            u = a.get("u")
+            if u is not None and mirror_width is not None:
+                u = mirror_width - 1 - u
+            present[CLASSES.index(name)] = (u, a.get("v")) if a.get("visible", True) and u is not None else None
+    for k in range(len(CLASSES)):
+        if k == assigned:
+            continue
+        if k not in present:
+            ml[k] = -1.0
+            continue
+        if present[k] is None:
+            ml[k] = 0.0
+            continue
+        u, v = present[k]
+        zx0, zy0, zx1, zy1 = u - zw / 2, v - zh / 2, u + zw / 2, v + zh / 2
+        if zx0 >= x0 and zx1 <= x1 and zy0 >= y0 and zy1 <= y1:
+            ml[k] = 1.0
+        elif zx1 <= x0 or zx0 >= x1 or zy1 <= y0 or zy0 >= y1:
+            ml[k] = -1.0
+        else:
+            ml[k] = 0.0
+
+
 def to_tensor(views_bgr, mean, std) -> torch.Tensor:
     """List of (S, S, 3) uint8 BGR -> (N, 3, S, S) float, RGB, normalised with mean / std."""
     x = np.stack(views_bgr)[..., ::-1].astype(np.float32) / 255.0    # (N, S, S, 3) RGB 0..1
@@ -67,9 +106,11 @@ class ViewSampler:
 
     def __init__(self, store: FrameStore, examples, view_size=224, kinds=KINDS, mirror=True,
                  class_balanced=True, augmenter=None, mean=(0.485, 0.456, 0.406), std=(0.229, 0.224, 0.225),
-                 zone_negatives=None, zone_hw=(90, 160)):
+                 zone_negatives=None, zone_hw=(90, 160), oracle=False):
         """zone_negatives: None (the paper's supervision), or (stride, (cell x offset, cell y
-        offset), margin px) to add the outside-the-safe-zone cell masks of S / P views."""
+        offset), margin px) to add the outside-the-safe-zone cell masks of S / P views.
+        oracle: fill the unknown multi-label entries from the drives' truth.jsonl (`oracle_targets`):
+        the fully supervised upper bound of the comparisons, never a way to train the product."""
         if not examples:
             raise ValueError("no labelled frames to train on")
         self.store, self.examples, self.size = store, list(examples), view_size
@@ -82,7 +123,7 @@ class ViewSampler:
 
             self.augmenter_fixed = type(augmenter)(replace(augmenter.config, geometric_prob=0.0))
         self.mean, self.std = mean, std
-        self.zone_negatives, self.zone_hw = zone_negatives, tuple(zone_hw)
+        self.zone_negatives, self.zone_hw, self.oracle = zone_negatives, tuple(zone_hw), oracle
         cls = np.array([e.label.cls for e in self.examples])
         self.by_class = [np.flatnonzero(cls == c) for c in range(len(CLASSES))]
         self.class_balanced = class_balanced
@@ -102,13 +143,17 @@ class ViewSampler:
         while len(views) < n:
             ex = self._draw_example(rng)
             img, label = self.store.image(ex.drive, ex.frame), ex.label
-            if self.mirror and rng.random() < 0.5:
+            mirrored = self.mirror and rng.random() < 0.5
+            if mirrored:
                 img, label = mirror_image(img), mirror_label(label, img.shape[1])
             kind = self.kinds[rng.integers(len(self.kinds))]
             got = sample_views(img.shape[:2], label, rng, kinds=(kind,), size=self.size, zone_hw=self.zone_hw)
             if not got:  # a negative view that does not fit this frame
                 continue
             view = got[0]
+            if self.oracle:
+                row = self.store.drives[ex.drive].truth[ex.frame]
+                oracle_targets(view, row, label.cls, img.shape[1] if mirrored else None, self.zone_hw)
             pixels = crop(img, view)
             zone = None
             if self.zone_negatives is not None and view.kind in ("S", "P"):

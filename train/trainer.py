@@ -49,6 +49,7 @@ class TrainConfig:
     branches: str = "T+M+D"          # ablation: T / T+M / T+M+D
     zone_negatives: bool = False     # S / P views: cells outside the safe zone negative for the class
     zone_margin: float = 16.0        # ... pixels the zone grows by before that (edge cells stay unknown)
+    oracle: bool = False             # upper bound only: unknown ml entries filled from truth.jsonl
     pu_prior: float = 0.0            # > 0: nnPU risk on the unknown multi-label entries (losses.pu_risk)
     augment: str = "light"           # train.augment preset: none / light / strong
     val_fraction: float = 0.1        # labelled frames held out (by contiguous blocks) for validation
@@ -209,6 +210,10 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path
     examples = [examples[i] for i in keep]
     train_ex, val_ex = split_examples(examples, cfg.val_fraction, cfg.seed)
     store = FrameStore(drive_paths)
+    if cfg.oracle:
+        lacking = [str(p) for p, d in zip(drive_paths, store.drives) if d.truth is None]
+        if lacking:
+            raise ValueError(f"oracle training needs truth.jsonl; missing in {', '.join(lacking)}")
     augmenter = None
     if cfg.augment != "none":
         from train.augment import Augmenter
@@ -219,7 +224,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path
         att = model.layout((mcfg.view_size, mcfg.view_size)).attention  # cell centres of a view
         zone_neg = (att.stride, (att.offset, att.row_offset), cfg.zone_margin)
     sampler = ViewSampler(store, train_ex, mcfg.view_size, tuple(cfg.views), True, cfg.class_balanced,
-                          augmenter, mcfg.mean, mcfg.std, zone_neg, mcfg.safe_zone_hw)
+                          augmenter, mcfg.mean, mcfg.std, zone_neg, mcfg.safe_zone_hw, cfg.oracle)
     loss_fn = TraceNetLoss(cfg.branch_names(), pu_prior=cfg.pu_prior)
     # Before the optimiser exists, so its state lives where the weights do.
     # channels_last: oneDNN's depthwise convolutions are ~1.6x faster than NCHW on CPU,

@@ -24,6 +24,8 @@ def add_arguments(p):
     p.add_argument("--augment", default="light", help="none | light | strong")
     p.add_argument("--zone-negatives", action="store_true",
                    help="S / P views: the cells outside the safe zone are negative for the assigned class")
+    p.add_argument("--oracle-truth", action="store_true",
+                   help="upper bound for comparisons: fill the unknown classes from the drives' truth.jsonl")
     p.add_argument("--pu-prior", type=float, default=0.0,
                    help="> 0: treat unknown classes as positive-unlabelled with this prior (nnPU); 0: the paper's loss")
     p.add_argument("--straight-keep", type=float, default=1 / 6, help="fraction of straight frames kept")
@@ -57,7 +59,8 @@ def run(args) -> int:
                       class_balanced=not args.no_balance, views=args.views, branches=args.branches,
                       augment=args.augment, threads=args.threads, hold_out=tuple(args.hold_out),
                       freeze_blocks=args.freeze_blocks, pu_prior=args.pu_prior,
-                      zone_negatives=args.zone_negatives, model=model)
+                      zone_negatives=args.zone_negatives,
+                      oracle=args.oracle_truth, model=model)
     cfg.branch_names()
     last = train(cfg, resume=args.resume, progress=not args.quiet)
     print(f"checkpoint: {last}")
