@@ -42,3 +42,22 @@ def test_standard_view_confusion():
     assert t["confusion"][1] == [1, 1, 0]
     assert t["top1_accuracy"] == 0.5 and t["multilabel_accuracy"] == 0.5
     assert t["u"] == pytest.approx(1.0) and t["distance_l1_m"] == pytest.approx(1.0)
+
+
+def test_demonstrated_and_inferred_classes_are_scored_apart():
+    from train.metrics import demonstration_table_markdown
+
+    s = CompleteAffordanceScore(CLASSES, stride=16)
+    both = {"action": "left", "affordances": [
+        {"direction": "straight", "visible": True, "u": 300, "v": 120, "distance_m": 15},
+        {"direction": "left", "visible": True, "u": 100, "v": 150, "distance_m": 8}]}
+    s.add(both, pred([False, True, True]))   # left demonstrated: found; straight missed; right FP
+    s.add(dict(both, action="straight"), pred([True, False, False]))  # straight found; left missed
+    b = s.table()["by_demonstration"]
+    assert b["left"]["demonstrated_recall"] == 1.0 and b["left"]["demonstrated_n"] == 1
+    assert b["left"]["other_recall"] == 0.0 and b["left"]["other_positives"] == 1
+    assert b["straight"]["demonstrated_recall"] == 1.0 and b["straight"]["other_recall"] == 0.0
+    assert b["right"]["other_n"] == 2 and b["right"]["other_precision"] == 0.0
+    assert b["right"]["other_accuracy"] == 0.5
+    md = demonstration_table_markdown(s.table(), "t")
+    assert "| left | 1 / 100.0 | 1 / 1 |" in md

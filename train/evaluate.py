@@ -19,7 +19,7 @@ from runtime.decode import decode
 from runtime.drivelog import read_drive
 from runtime.files import atomic_path, atomic_write_text
 from train.metrics import (CompleteAffordanceScore, StandardViewScore, complete_table_markdown,
-                           standard_table_markdown, truth_sets)
+                           demonstration_table_markdown, standard_table_markdown, truth_sets)
 
 # The paper's numbers, for the side-by-side columns (Tables 6, 7 and 1).
 PAPER = {
@@ -148,6 +148,8 @@ def render_markdown(results: dict) -> str:
             continue
         parts.append(complete_table_markdown(r["complete"], f"Complete affordances, {group} "
                                              f"({r['complete']['frames']} frames)", PAPER.get(group)))
+        if "by_demonstration" in r["complete"]:
+            parts.append(demonstration_table_markdown(r["complete"], f"Demonstrated vs inferred classes, {group}"))
         if "standard_view" in r:
             parts.append(standard_table_markdown(r["standard_view"], f"Standard views, {group}"))
     if "generalisation_gap" in results:

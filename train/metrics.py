@@ -40,12 +40,18 @@ class CompleteAffordanceScore:
         self.tp, self.fp, self.fn, self.tn = (np.zeros(k, int) for _ in range(4))
         self.du, self.dv, self.dd = ([[] for _ in range(k)] for _ in range(3))
         self.frames = self.frames_right = 0
+        # (class, demonstrated?) -> [tp, fp, fn, tn]: "demonstrated" = the class is the frame's
+        # truth action (what a trajectory can label); the rest is what the net must infer.
+        self.split = np.zeros((k, 2, 4), int)
 
     def add(self, row: dict, predictions) -> None:
         """predictions: list of runtime.decode.Affordance in self.classes order."""
         pos, scored, entry = truth_sets(row, self.classes)
         pred = np.array([p.exists for p in predictions], bool)
+        action = row.get("action")
         for c in np.nonzero(scored)[0]:
+            cell = 0 if pos[c] and pred[c] else 2 if pos[c] else 1 if pred[c] else 3
+            self.split[c, int(self.classes[c] == action), cell] += 1
             if pos[c] and pred[c]:
                 self.tp[c] += 1
                 t, p = entry[c], predictions[c]
@@ -93,7 +99,30 @@ class CompleteAffordanceScore:
             "v": float(np.mean(all_v)) if all_v else float("nan"),
             "distance_l1_m": float(np.mean(all_d)) if all_d else float("nan"),
             "frames": self.frames,
+            "by_demonstration": self._split_table(ratio),
         }
+
+    def _split_table(self, ratio) -> dict:
+        """Per class: recall where it was the demonstrated action; p / r / acc where it was not."""
+        out = {}
+        for c, name in enumerate(self.classes):
+            (dtp, dfp, dfn, dtn), (otp, ofp, ofn, otn) = self.split[c, 1], self.split[c, 0]
+            out[name] = {"demonstrated_recall": ratio(dtp, dtp + dfn), "demonstrated_n": int(self.split[c, 1].sum()),
+                         "other_precision": ratio(otp, otp + ofp), "other_recall": ratio(otp, otp + ofn),
+                         "other_accuracy": ratio(otp + otn, self.split[c, 0].sum()),
+                         "other_n": int(self.split[c, 0].sum()), "other_positives": int(otp + ofn)}
+        return out
+
+
+def demonstration_table_markdown(t: dict, title: str) -> str:
+    """Where the errors are: the class the drive demonstrated (a trajectory labels it) vs the rest."""
+    lines = [f"**{title}**", "", "| class | demonstrated: frames / recall % | not demonstrated: frames / present "
+             "| p % | r % | acc % |", "|---|---|---|---|---|---|"]
+    for name, r in t["by_demonstration"].items():
+        lines.append(f"| {name} | {r['demonstrated_n']} / {100 * r['demonstrated_recall']:.1f} | {r['other_n']} / "
+                     f"{r['other_positives']} | {100 * r['other_precision']:.1f} | {100 * r['other_recall']:.1f} | "
+                     f"{100 * r['other_accuracy']:.1f} |")
+    return "\n".join(lines) + "\n"
 
 
 def complete_table_markdown(t: dict, title: str, paper: dict | None = None) -> str:
