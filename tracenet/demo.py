@@ -47,7 +47,7 @@ def plan(out: Path, small: bool, seed: int = 0) -> list:
         Stage("train", ["train", str(labels), "--out", str(traind), "--hold-out", held_out, "--epochs",
                         str(epochs), "--steps", str(steps), "--seed", str(seed), "--quiet", "--lr", "5e-4",
                         "--backbone", "efficientnet_lite0", "--pretrained", "imagenet", "--freeze-blocks", "3",
-                        "--augment", "strong"],
+                        "--trunk-blocks", "10", "--augment", "strong", "--zone-negatives"],
               [traind / "last.pt"]),
         Stage("export", ["export", str(traind / "last.pt"), "--out", str(model)], [model]),
         Stage("evaluate", ["evaluate", str(traind / "last.pt"), demos[-1], test, "--out", str(out / "eval"),
