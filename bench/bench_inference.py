@@ -41,6 +41,7 @@ SECTION = "## Full-image inference: ONNX Runtime vs torch eager (bench/bench_inf
 LIGHT = [("mobilenetv2", 1.0), ("mobilenetv2", 0.75), ("mobilenetv2", 0.5), ("efficientnet_lite0", 1.0),
          ("efficientnet_lite0@10", 1.0), ("efficientnet_lite0@9", 1.0)]
 BASELINE = ("vgg16", 1.0)
+ROBOT = ("efficientnet_lite0@10", 1.0)  # what `make demo` trains: the targets are judged on it
 
 
 # --- the measuring child: one process per (model, engine, threads) ----------------------------
@@ -298,11 +299,13 @@ def render(samples, gmac, loads, command) -> str:
                f"{u8:.1f} ms vs NCHW-float input + the runtime's numpy preprocessing {fl:.1f} ms: the folded graph "
                f"saves {fl - u8:.1f} ms per frame ({100 * (fl - u8) / fl:.0f} %).\n")
     base = stat("vgg16", 1.0, "fp32", "NHWC-uint8", "onnxruntime", 1)
-    fp, q = (stat(*LIGHT[0], p, "NHWC-uint8", "onnxruntime", 1) for p in ("fp32", "int8"))
+    robot = ROBOT if ROBOT in gmac else LIGHT[0]  # --quick measures mobilenetv2 x1 only
+    robot_name = f"{robot[0]} x{robot[1]:g}"
+    fp, q = (stat(*robot, p, "NHWC-uint8", "onnxruntime", 1) for p in ("fp32", "int8"))
     checks = []
     if fp and base:
         best = min((x for x in (fp, q) if x), key=lambda x: x["cpu"])
-        checks.append(f"- light model (mobilenetv2 x1) >= 50 fps on one core: fp32 {1e3 / fp['cpu']:.0f} fps"
+        checks.append(f"- {robot_name} >= 50 fps on one core: fp32 {1e3 / fp['cpu']:.0f} fps"
                       + (f", int8 {1e3 / q['cpu']:.0f} fps" if q else "")
                       + f" of CPU time -> {'met' if best['cpu'] <= 20.0 else 'NOT met'} (median {best['cpu']:.1f} ms, "
                         f"target <= 20 ms); wall clock under this load: {best['wall']:.1f} ms median")
@@ -314,15 +317,15 @@ def render(samples, gmac, loads, command) -> str:
             checks.append(f"- against vgg16 in torch eager instead ({eager['cpu']:.0f} ms CPU, the issue's ~1 s figure): "
                           f"fp32 {eager['cpu'] / fp['cpu']:.0f}x" + (f", int8 {eager['cpu'] / q['cpu']:.0f}x" if q else ""))
         if q:
-            checks.append(f"- int8 vs fp32 (mobilenetv2 x1, 1 core): {fp['cpu'] / q['cpu']:.2f}x faster")
+            checks.append(f"- int8 vs fp32 ({robot_name}, 1 core): {fp['cpu'] / q['cpu']:.2f}x faster")
         both = [f"{b} x{w:g} {p}" for b, w in LIGHT for p in ("fp32", "int8")
                 if (x := stat(b, w, p, "NHWC-uint8", "onnxruntime", 1)) and x["cpu"] <= 20.0
                 and base["cpu"] / x["cpu"] >= 50 and gmac.get((b, w), 9) <= 1.0]
         checks.append("- light variants meeting all three (<= 20 ms CPU on 1 core, >= 50x vgg16 ONNX Runtime, "
                       f"<= 1.0 GMAC): {', '.join(both) if both else 'none'}")
-    if LIGHT[0] in gmac:
-        g = gmac[LIGHT[0]]
-        checks.append(f"- <= 1.0 GMAC per 628x314 frame: mobilenetv2 x1 {g:.2f} GMAC -> {'met' if g <= 1.0 else 'NOT met'}")
+    if robot in gmac:
+        g = gmac[robot]
+        checks.append(f"- <= 1.0 GMAC per 628x314 frame: {robot_name} {g:.2f} GMAC -> {'met' if g <= 1.0 else 'NOT met'}")
     ort_torch = any(v["torch_loaded"] for k, v in samples.items() if len(k) > 4 and k[4] == "onnxruntime")
     return (f"{SECTION}\n\n"
             f"Machine: {cpu_line()}; load average {min(loads):.1f}..{max(loads):.1f} during the run (2 cores shared with "
