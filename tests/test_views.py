@@ -235,3 +235,14 @@ def test_oracle_targets_fill_unknowns_from_truth_and_follow_the_mirror():
     v = View("N", 0, 0, 224, targets_for("N", lab))
     oracle_targets(v, hidden, lab.cls)
     assert list(v.targets["ml"]) == [-1.0, -1.0, 0.0]  # invisible: unknown; the assigned class keeps -1
+
+
+def test_zone_mask_names_the_assigned_class_even_with_other_positives():
+    """An oracle view of a left frame may also carry straight = +1; the outside-zone negative is
+    still for left (the class whose safe zone the mask was cut around)."""
+    from train.views import View, stack_targets, targets_for
+
+    v = View("S", 0, 90, 224, targets_for("S", PartialLabel(CLASSES.index("left"), 100.0, 150.0, 0.0)))
+    v.targets["ml"][CLASSES.index("straight")] = 1.0  # what oracle_targets may add
+    t = stack_targets([v], [np.ones((14, 14), bool)])
+    assert int(t["out_cls"][0]) == CLASSES.index("left")

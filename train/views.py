@@ -184,7 +184,9 @@ def stack_targets(views, outside=None) -> dict:
         n = next((m.shape[0] for m in outside if m is not None), 1)
         t["out_mask"] = np.stack([np.zeros((n, n), np.float32) if m is None else m.astype(np.float32)
                                   for m in outside])
-        t["out_cls"] = np.array([-1 if m is None or not m.any() else int(np.argmax(v.targets["ml"]))
+        # the view's assigned class (its top-1 target; S / P views always have one), not the
+        # argmax of ml: an oracle view can carry several positives
+        t["out_cls"] = np.array([-1 if m is None or not m.any() else int(v.targets["top1"])
                                  for v, m in zip(views, outside)], np.int64)
     return t
 
