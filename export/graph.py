@@ -14,7 +14,9 @@ Two parts, joined here:
   the exporter spells a dynamic one as ~20 shape nodes; here it is Shape, Sub, Mod, Concat, Pad.
   With ``nhwc_uint8`` the stage also takes the camera's uint8 H x W x 3 frame in its own colour
   order and does Transpose, Cast, channel reverse (BGR -> RGB), Mul, Add: the preprocessing the
-  runtime would otherwise do in numpy.
+  runtime would otherwise do in numpy.  A model with per-frame photometric normalisation gets
+  it here too, after the mean / std and before the pad (GlobalAveragePool, Sub, Mul, Sqrt, Max,
+  Div for ``standardise``), so the robot normalises exactly as training did.
 
 A clean-up pass then turns Constant nodes into initializers, removes the exporter's Identity
 nodes (it deduplicates equal weights through them) and folds constant zero Pads into the Conv
@@ -32,6 +34,7 @@ import torch.nn as nn
 from onnx import TensorProto, helper, numpy_helper
 
 from runtime.errors import TraceNetError
+from train.model.photometric import MIN_MEAN, MIN_STD
 
 INPUT = "image"
 PADDED = "padded"          # the network's input inside the joined graph
@@ -165,6 +168,7 @@ def _input_stage(cfg, nhwc_uint8: bool, color: str):
     else:
         inp = helper.make_tensor_value_info(INPUT, TensorProto.FLOAT, ["batch", 3, "height", "width"])
         h_axis, x = 2, INPUT
+    x = _photometric_nodes(cfg, x, const, node)
     # pad = (view - H) mod 16 zero rows on top; Mod of int64 takes the divisor's sign, so 0..15
     h = node("Shape", [INPUT], "height", start=h_axis, end=h_axis + 1)
     short = node("Sub", [const("view", [cfg.view_size], np.int64), h], "view_minus_height")
@@ -173,6 +177,30 @@ def _input_stage(cfg, nhwc_uint8: bool, color: str):
                 "pads", axis=0)
     nodes.append(helper.make_node("Pad", [x, pads], [PADDED], name=STAGE_PREFIX + "pad_top", mode="constant"))
     return nodes, inits, inp
+
+
+def _photometric_nodes(cfg, x, const, node) -> str:
+    """train/model/photometric.PhotometricNorm on the frame's own statistics, before the top pad
+    (so the pad rows do not count).  GlobalAveragePool is the per-channel mean over H x W in every
+    opset (ReduceMean moved its axes from attribute to input at opset 18)."""
+    mode = cfg.photometric_norm
+    if mode == "none":
+        return x
+    mean = np.asarray(cfg.mean, np.float32).reshape(1, 3, 1, 1)
+    std = np.asarray(cfg.std, np.float32).reshape(1, 3, 1, 1)
+    mu = node("GlobalAveragePool", [x], "frame_mean")                   # (N, 3, 1, 1)
+    if mode == "standardise":
+        d = node("Sub", [x, mu], "centred")
+        var = node("GlobalAveragePool", [node("Mul", [d, d], "squared")], "frame_var")
+        sd = node("Max", [node("Sqrt", [var], "frame_std"), const("min_std", MIN_STD / std, np.float32)], "std_floor")
+        return node("Div", [d, sd], "photometric")
+    # grey world: pixel = x * std + mean; out = (pixel * mean / max(pixel mean, floor) - mean) / std
+    m, sdv = const("mean", mean, np.float32), const("std", std, np.float32)
+    pm = node("Max", [node("Add", [node("Mul", [mu, sdv], "mean_scaled"), m], "pixel_mean"),
+                      const("min_mean", np.full((1, 3, 1, 1), MIN_MEAN, np.float32), np.float32)], "mean_floor")
+    pixel = node("Add", [node("Mul", [x, sdv], "x_scaled"), m], "pixels")
+    balanced = node("Mul", [pixel, node("Div", [m, pm], "gains")], "balanced_pixels")
+    return node("Div", [node("Sub", [balanced, m], "balanced_centred"), sdv], "photometric")
 
 
 def build_graph(model, opset: int = DEFAULT_OPSET, nhwc_uint8: bool = True, color: str = "BGR"):

@@ -12,6 +12,11 @@
    gradient support).  It holds for the attention maps at the declared size; the distance head
    needs 14 more rows of cells than the margin, so where the declared frame is too low for that,
    a taller frame is checked as well.
+   A model with per-frame photometric normalisation normalises a crop with the crop's own
+   statistics, so there the crop's side is torch with the full frame's statistics (what a
+   training view gets): the check is that the file's full-frame output is the sliding window of
+   the views the model was trained on.  For an int8 file that reference is not exact, and the
+   check is left to the fp32 file.
 
 Every failure raises ExportCheckError with one line naming the check, the size and the numbers.
 """
@@ -57,14 +62,24 @@ def run_onnx(sess, layout, image_bgr):
     return sess.run([layout.attention.output, layout.distance.output], {name: feed(layout, image_bgr)})
 
 
-def run_torch(model, image_bgr):
+def run_torch(model, image_bgr, stats_of=None):
+    """TraceNet.infer on the training preprocessing; stats_of: the frame whose photometric
+    statistics to use (default: image_bgr's own, as on a full frame)."""
     import torch
 
     from train.dataset import to_tensor
+    from train.model.photometric import frame_statistics
 
+    stats = None
+    if stats_of is not None:
+        stats = torch.from_numpy(frame_statistics(stats_of, model.cfg.mean, model.cfg.std))[None]
     with torch.no_grad():
-        att, dist = model.infer(to_tensor([image_bgr], model.cfg.mean, model.cfg.std))
+        att, dist = model.infer(to_tensor([image_bgr], model.cfg.mean, model.cfg.std), stats)
     return att.numpy(), dist.numpy()
+
+
+def per_frame_statistics(model) -> bool:
+    return model.cfg.photometric_norm != "none"
 
 
 def probe_frame(hw, seed: int = 0) -> np.ndarray:
@@ -139,7 +154,8 @@ def _crop_compare(sess, layout, model, hw, margin, atol, seed):
     y0, x0 = s * i0 - pad, s * j0
     img = probe_frame(hw, seed)
     full = run_onnx(sess, layout, img)
-    crop = run_onnx(sess, layout, np.ascontiguousarray(img[y0:, x0:]))
+    part = np.ascontiguousarray(img[y0:, x0:])
+    crop = run_torch(model, part, stats_of=img) if per_frame_statistics(model) else run_onnx(sess, layout, part)
     counts, worst = [], 0.0
     for name, f, c in zip(("attention", "distance"), full, crop):
         if c.shape[2:] != (f.shape[2] - i0, f.shape[3] - j0):

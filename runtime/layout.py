@@ -7,7 +7,9 @@ and evaluation parse them by name, one parse function per head, and hard-code no
     tracenet.format        "1"
     tracenet.classes       ["straight", "left", "right"]    order of the K channels
     tracenet.input         {"height", "width", "color": "RGB", "layout": "NHWC-uint8" | "NCHW-float",
-                            "mean": [3], "std": [3]}        (mean/std apply to 0..1 pixels)
+                            "mean": [3], "std": [3],        (mean/std apply to 0..1 pixels)
+                            "photometric_norm": "none" | "standardise" | "grey_world"}
+                                                            (per-frame, inside the graph: informative)
     tracenet.head.attention {"output": name, "stride": 16, "offset": 7.5}
     tracenet.head.distance  {"output": name, "stride": 16, "offset": 7.5, "window": [224, 224]}
     tracenet.threshold     0.9
@@ -46,6 +48,7 @@ class InputSpec:
     layout: str = "NCHW-float"  # or "NHWC-uint8": preprocessing folded into the graph
     mean: tuple = (0.485, 0.456, 0.406)
     std: tuple = (0.229, 0.224, 0.225)
+    photometric_norm: str = "none"  # done inside the graph after mean/std; the runtime feeds frames as usual
 
 
 @dataclass(frozen=True)
@@ -95,7 +98,8 @@ class ModelLayout:
             "tracenet.format": FORMAT_VERSION,
             "tracenet.classes": json.dumps(list(self.classes)),
             "tracenet.input": json.dumps({"height": i.height, "width": i.width, "color": i.color,
-                                          "layout": i.layout, "mean": list(i.mean), "std": list(i.std)}),
+                                          "layout": i.layout, "mean": list(i.mean), "std": list(i.std),
+                                          "photometric_norm": i.photometric_norm}),
             "tracenet.head.attention": json.dumps(att),
             "tracenet.head.distance": json.dumps(dist),
             "tracenet.threshold": json.dumps(self.threshold),
@@ -118,7 +122,7 @@ def parse_input(meta: dict) -> InputSpec:
     try:
         spec = InputSpec(int(d["height"]), int(d["width"]), str(d.get("color", "RGB")),
                          str(d.get("layout", "NCHW-float")), tuple(map(float, d["mean"])),
-                         tuple(map(float, d["std"])))
+                         tuple(map(float, d["std"])), str(d.get("photometric_norm", "none")))
     except (KeyError, TypeError, ValueError) as e:
         raise ModelMetadataError(f"model metadata 'tracenet.input' is malformed ({e})") from None
     if spec.layout not in ("NCHW-float", "NHWC-uint8") or spec.color not in ("RGB", "BGR"):

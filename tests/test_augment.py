@@ -1,14 +1,10 @@
-"""Appearance augmentation (numpy/OpenCV) and the per-frame photometric normalisation (torch/ONNX)."""
-import collections
+"""Appearance augmentation (numpy/OpenCV); the per-frame normalisation is tests/test_photometric.py."""
 
 import cv2
 import numpy as np
 import pytest
-import torch
 
 from train import augment as A
-
-torch.set_num_threads(1)
 
 
 @pytest.fixture(scope="module")
@@ -193,44 +189,3 @@ def test_render_grid_writes_a_png(scene, tmp_path):
     path = A.render_grid(rows, np.random.default_rng(0), tmp_path / "g" / "grid.png", cols=3, tile_w=100)
     img = cv2.imread(str(path))
     assert img.shape == (2 * (50 + 4), 3 * (100 + 4), 3)
-
-
-# ------------------------------------------------------------------------ photometric normalisation
-@pytest.mark.parametrize("mode", ["standardise", "grey_world"])
-def test_photometric_norm_undoes_a_dim_warm_cast(scene, mode):
-    dusk = A.white_balance(A.brightness(scene, 0.4), 0.6)  # uint8, like a dusk frame
-    x, xd = A.to_tensor(scene), A.to_tensor(dusk)
-    norm = A.PhotometricNorm(mode)
-    before = (x - xd).abs().mean().item()
-    after = (norm(x) - norm(xd)).abs().mean().item()
-    assert before > 0.8
-    assert after < 0.05 * before, (before, after)
-    assert norm(x).shape == x.shape
-
-
-def test_photometric_norm_floors_flat_frames_and_rejects_bad_modes():
-    black = A.to_tensor(np.zeros((32, 32, 3), np.uint8))
-    for mode in A.PhotometricNorm.MODES:
-        y = A.PhotometricNorm(mode)(black)
-        assert torch.isfinite(y).all()
-    np.testing.assert_array_equal(A.PhotometricNorm("none")(black), black)
-    with pytest.raises(ValueError, match="mode"):
-        A.PhotometricNorm("histogram")
-
-
-@pytest.mark.filterwarnings("ignore::DeprecationWarning")  # the TorchScript exporter (no onnxscript here)
-@pytest.mark.parametrize("mode", ["standardise", "grey_world"])
-def test_photometric_norm_exports_to_onnx(scene, tmp_path, mode):
-    import onnx
-    import onnxruntime as ort
-
-    path = str(tmp_path / f"{mode}.onnx")
-    torch.onnx.export(A.PhotometricNorm(mode), A.to_tensor(scene), path, input_names=["x"], output_names=["y"],
-                      opset_version=17, dynamo=False, dynamic_axes={"x": {0: "n", 2: "h", 3: "w"}})
-    ops = collections.Counter(n.op_type for n in onnx.load(path).graph.node)
-    assert ops["ReduceMean"] >= 1 and not {"Shape", "Slice", "Concat", "Loop"} & set(ops), ops
-    session = ort.InferenceSession(path, providers=["CPUExecutionProvider"])
-    for img in (scene, A.demo_scene(5, hw=(96, 200))):
-        x = A.to_tensor(img)
-        np.testing.assert_allclose(session.run(None, {"x": x.numpy()})[0], A.PhotometricNorm(mode)(x).numpy(),
-                                   atol=1e-4, rtol=1e-4)

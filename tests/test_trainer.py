@@ -139,3 +139,18 @@ def test_zone_negatives_and_pu_prior_train_and_are_recorded(tmp_path):
     assert float(rows[0]["loss_ml"]) > 0
     a, b = weights(plain), weights(extra)
     assert any(not torch.equal(a[k], b[k]) for k in a if k.startswith("attention."))
+
+
+def test_photometric_norm_trains_with_frame_statistics_and_is_recorded(tmp_path):
+    """--photometric-norm: the sampler hands the model frame statistics, validation gives them
+    too, and the checkpoint rebuilds a model that normalises."""
+    from train.checkpoint import load_checkpoint
+
+    make_labelled_drives(tmp_path, n_drives=2)  # two 50-frame blocks: one is held out for validation
+    last = train(cfg(tmp_path, "photo", epochs=1, augment="light",
+                     model={**TINY, "photometric_norm": "standardise"}), progress=False)
+    assert read_payload(last)["model_args"]["photometric_norm"] == "standardise"
+    net = load_checkpoint(last)[0]
+    assert net.photometric.mode == "standardise"
+    rows = list(csv.DictReader(open(tmp_path / "photo" / "metrics.csv")))
+    assert float(rows[0]["loss_ml"]) > 0 and 0.0 <= float(rows[0]["val_top1"]) <= 1.0

@@ -13,8 +13,8 @@ gain does at dusk) -> JPEG artefacts. The mirror (left/right swap) is train/view
 Presets: "none" (identity), "light", "strong". "strong" contains the dusk drives the issue
 measured (0.35-0.45x as bright with a warm cast): a quarter of its draws are dusk-like on purpose.
 
-``PhotometricNorm`` (bottom) is the torch half: per-image colour statistics normalisation that
-sits in the model's preprocessing and exports to ONNX (ReduceMean / Sub / Div / Sqrt / Max).
+The per-frame photometric normalisation that undoes what this module does lives in the model's
+preprocessing: train/model/photometric.py.
 """
 from __future__ import annotations
 
@@ -481,58 +481,6 @@ def main(argv=None) -> int:
         rows.append((reference, None, "real dusk frame (test drive, not augmented)"))
     print(render_grid(rows, np.random.default_rng(args.seed), args.out))
     return 0
-
-
-# ------------------------------------------------------------------------------ per-frame normalisation
-import torch  # noqa: E402  (the torch half of this module; everything above is numpy + OpenCV)
-
-IMAGENET_MEAN = (0.485, 0.456, 0.406)
-IMAGENET_STD = (0.229, 0.224, 0.225)
-
-
-class PhotometricNorm(torch.nn.Module):
-    """Per-image colour statistics normalisation, for the model's preprocessing (and its ONNX graph).
-
-    Input and output follow the model's contract: (N, 3, H, W) RGB normalised with ``mean`` / ``std``.
-    Modes:
-      * "standardise": each image's channels to zero mean and unit std (in normalised units), i.e.
-        each channel's pixel statistics set to the training set's ``mean`` / ``std``. Undoes any
-        per-channel affine change: exposure, white balance / colour cast, contrast.
-      * "grey_world": each channel scaled so its image mean equals ``mean`` (grey-world white balance
-        and exposure); undoes per-channel gains, keeps the black level and the contrast.
-      * "none": identity.
-    Floors (``min_std``, ``min_mean``, in 0..1 pixel units) keep a nearly flat or black frame from
-    being blown up into pure noise.
-    """
-
-    MODES = ("standardise", "grey_world", "none")
-
-    def __init__(self, mode: str = "standardise", mean=IMAGENET_MEAN, std=IMAGENET_STD,
-                 min_std: float = 0.02, min_mean: float = 0.02):
-        super().__init__()
-        if mode not in self.MODES:
-            raise ValueError(f"photometric normalisation mode must be one of {', '.join(self.MODES)}, not {mode!r}")
-        self.mode = mode
-        self.register_buffer("mean", torch.tensor(mean, dtype=torch.float32).view(1, 3, 1, 1), persistent=False)
-        self.register_buffer("std", torch.tensor(std, dtype=torch.float32).view(1, 3, 1, 1), persistent=False)
-        self.min_std, self.min_mean = float(min_std), float(min_mean)
-
-    def forward(self, x):
-        if self.mode == "none":
-            return x
-        mu = x.mean(dim=(2, 3), keepdim=True)
-        if self.mode == "standardise":
-            var = (x - mu).pow(2).mean(dim=(2, 3), keepdim=True)
-            return (x - mu) / torch.maximum(var.sqrt(), self.min_std / self.std)
-        pixel_mean = torch.clamp(mu * self.std + self.mean, min=self.min_mean)  # grey world, in 0..1 units
-        return ((x * self.std + self.mean) * (self.mean / pixel_mean) - self.mean) / self.std
-
-
-def to_tensor(bgr: np.ndarray, mean=IMAGENET_MEAN, std=IMAGENET_STD) -> torch.Tensor:
-    """uint8 HxWx3 BGR -> (1, 3, H, W) float RGB normalised with mean / std (the model's input contract)."""
-    rgb = bgr[:, :, ::-1].astype(np.float32) / 255.0
-    x = (rgb - np.array(mean, np.float32)) / np.array(std, np.float32)
-    return torch.from_numpy(np.ascontiguousarray(x.transpose(2, 0, 1)))[None]
 
 
 if __name__ == "__main__":

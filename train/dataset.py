@@ -8,7 +8,7 @@ appearance augmentation to the view.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +16,7 @@ import torch
 
 from runtime.drivelog import read_drive
 from train.model.config import CLASSES
+from train.model.photometric import frame_statistics
 from train.views import (KINDS, PartialLabel, crop, mirror_image, mirror_label, outside_zone_cells, safe_zone,
                          sample_views, stack_targets)
 
@@ -106,8 +107,11 @@ class ViewSampler:
 
     def __init__(self, store: FrameStore, examples, view_size=224, kinds=KINDS, mirror=True,
                  class_balanced=True, augmenter=None, mean=(0.485, 0.456, 0.406), std=(0.229, 0.224, 0.225),
-                 zone_negatives=None, zone_hw=(90, 160), oracle=False):
-        """zone_negatives: None (the paper's supervision), or (stride, (cell x offset, cell y
+                 zone_negatives=None, zone_hw=(90, 160), oracle=False, frame_stats=False):
+        """frame_stats: also return each view's frame statistics (targets["frame_stats"], (N, 2, 3)),
+        for a model with per-frame photometric normalisation (train/model/photometric.py); the
+        statistics are those of the whole frame under the view's photometric augmentation.
+        zone_negatives: None (the paper's supervision), or (stride, (cell x offset, cell y
         offset), margin px) to add the outside-the-safe-zone cell masks of S / P views.
         oracle: fill the unknown multi-label entries from the drives' truth.jsonl (`oracle_targets`):
         the fully supervised upper bound of the comparisons, never a way to train the product."""
@@ -119,14 +123,23 @@ class ViewSampler:
         # they get the photometric part of the augmentation only, never shift / scale / roll.
         self.augmenter_fixed = None
         if augmenter is not None:
-            from dataclasses import replace
-
             self.augmenter_fixed = type(augmenter)(replace(augmenter.config, geometric_prob=0.0))
         self.mean, self.std = mean, std
         self.zone_negatives, self.zone_hw, self.oracle = zone_negatives, tuple(zone_hw), oracle
+        self.frame_stats = frame_stats
         cls = np.array([e.label.cls for e in self.examples])
         self.by_class = [np.flatnonzero(cls == c) for c in range(len(CLASSES))]
         self.class_balanced = class_balanced
+
+    def _frame_statistics(self, img, params) -> np.ndarray:
+        """The view's frame statistics: the frame under the view's light, colour, tone and noise
+        (geometry, shadows, blur and JPEG move the statistics little and are left out), on every
+        other row and column: a subsample, not an average, so the std keeps the fine detail."""
+        if params is not None:
+            small = np.ascontiguousarray(img[::2, ::2])
+            light = replace(params, geometric=None, shadows=[], blur_sigma=None, motion=None, jpeg_quality=None)
+            img, _ = self.augmenter.apply(small, light)
+        return frame_statistics(img, self.mean, self.std)
 
     def class_counts(self) -> dict:
         return {name: int(len(ix)) for name, ix in zip(CLASSES, self.by_class)}
@@ -139,7 +152,7 @@ class ViewSampler:
         return self.examples[int(rng.integers(len(self.examples)))]
 
     def batch(self, rng, n: int):
-        crops, views, outside = [], [], []
+        crops, views, outside, stats = [], [], [], []
         while len(views) < n:
             ex = self._draw_example(rng)
             img, label = self.store.image(ex.drive, ex.frame), ex.label
@@ -159,9 +172,13 @@ class ViewSampler:
             if self.zone_negatives is not None and view.kind in ("S", "P"):
                 zx0, zy0, zx1, zy1 = safe_zone(img.shape[:2], label, self.zone_hw)
                 zone = np.array([[zx0, zy0], [zx1, zy0], [zx0, zy1], [zx1, zy1]], float) - (view.x0, view.y0)
+            params = None
             if self.augmenter is not None:
                 aug = self.augmenter_fixed if view.kind == "S" else self.augmenter
-                pixels, zone = aug(np.ascontiguousarray(pixels), rng, zone)  # the zone moves with the pixels
+                params = aug.sample(rng, pixels.shape)
+                pixels, zone = aug.apply(np.ascontiguousarray(pixels), params, zone)  # the zone moves with the pixels
+            if self.frame_stats:
+                stats.append(self._frame_statistics(img, params))
             if zone is not None:
                 stride, offset, margin = self.zone_negatives
                 box = (*zone.min(axis=0), *zone.max(axis=0))  # corners -> (x0, y0, x1, y1)
@@ -171,5 +188,7 @@ class ViewSampler:
             crops.append(np.ascontiguousarray(pixels))
             views.append(view)
         stacked = stack_targets(views, outside if self.zone_negatives is not None else None)
+        if self.frame_stats:
+            stacked["frame_stats"] = np.stack(stats)  # (N, 2, 3)
         targets = {k: torch.from_numpy(v) for k, v in stacked.items()}
         return to_tensor(crops, self.mean, self.std), targets, [v.kind for v in views]

@@ -123,6 +123,7 @@ def split_examples(examples, val_fraction, seed):
 def validate(model, store, examples, cfg: TraceNetConfig, frozen=(), max_views=300):
     """Top-1 and multi-label accuracy on standard views of held-out labelled frames."""
     from train.dataset import to_tensor
+    from train.model.photometric import frame_statistics
     from train.views import crop, standard_view
 
     model.eval()
@@ -130,13 +131,14 @@ def validate(model, store, examples, cfg: TraceNetConfig, frozen=(), max_views=3
     right1 = right_ml = 0
     for i in range(0, len(exs), 32):
         chunk = exs[i:i + 32]
-        crops = []
+        crops, stats = [], []
         for e in chunk:
             img = store.image(e.drive, e.frame)
             x0, y0 = standard_view(img.shape[:2], e.label, cfg.view_size)
             crops.append(np.ascontiguousarray(img[y0:y0 + cfg.view_size, x0:x0 + cfg.view_size]))
+            stats.append(frame_statistics(img, cfg.mean, cfg.std))
         device = next(model.parameters()).device
-        out = model(to_tensor(crops, cfg.mean, cfg.std).to(device))
+        out = model(to_tensor(crops, cfg.mean, cfg.std).to(device), torch.from_numpy(np.stack(stats)).to(device))
         cls = torch.tensor([e.label.cls for e in chunk], device=device)
         right1 += int((out["top1"].argmax(1) == cls).sum())
         p = torch.sigmoid(out["ml"]) >= cfg.threshold
@@ -224,7 +226,8 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path
         att = model.layout((mcfg.view_size, mcfg.view_size)).attention  # cell centres of a view
         zone_neg = (att.stride, (att.offset, att.row_offset), cfg.zone_margin)
     sampler = ViewSampler(store, train_ex, mcfg.view_size, tuple(cfg.views), True, cfg.class_balanced,
-                          augmenter, mcfg.mean, mcfg.std, zone_neg, mcfg.safe_zone_hw, cfg.oracle)
+                          augmenter, mcfg.mean, mcfg.std, zone_neg, mcfg.safe_zone_hw, cfg.oracle,
+                          frame_stats=mcfg.photometric_norm != "none")
     loss_fn = TraceNetLoss(cfg.branch_names(), pu_prior=cfg.pu_prior)
     # Before the optimiser exists, so its state lives where the weights do.
     # channels_last: oneDNN's depthwise convolutions are ~1.6x faster than NCHW on CPU,
@@ -276,7 +279,8 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path
             x, targets, _ = sampler.batch(rng, cfg.batch_size)
             x = x.to(device).contiguous(memory_format=torch.channels_last)
             targets = {k: v.to(device) for k, v in targets.items()}
-            total, parts, _ = loss_fn(ddp(x), targets)
+            stats = targets.pop("frame_stats", None)  # (N, 2, 3) with photometric normalisation
+            total, parts, _ = loss_fn(ddp(x, stats), targets)
             opt.zero_grad(set_to_none=True)
             total.backward()
             opt.step()

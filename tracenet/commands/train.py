@@ -14,6 +14,9 @@ def add_arguments(p):
                    help="'imagenet' (weights shipped in an installed package) or a local state-dict file")
     p.add_argument("--trunk-blocks", type=int, default=0,
                    help="efficientnet_lite0: keep the first N of its 11 MBConv blocks (10: 0.90 GMAC; 0: all)")
+    p.add_argument("--photometric-norm", default="none", choices=("none", "standardise", "grey_world"),
+                   help="per-frame colour statistics normalisation in the model's preprocessing (exported "
+                        "inside the graph): standardise = each channel to the training mean / std")
     p.add_argument("--epochs", type=int, default=10)
     p.add_argument("--steps", type=int, default=100, help="steps per epoch")
     p.add_argument("--batch", type=int, default=32, help="views per step and process")
@@ -53,7 +56,7 @@ def run(args) -> int:
         raise ValueError(f"--views '{args.views}': use letters from S, P, N")
     pretrained = None if args.pretrained in (None, "none") else args.pretrained
     model = {"backbone": args.backbone, "width_mult": args.width, "pretrained": pretrained,
-             "trunk_blocks": args.trunk_blocks}
+             "trunk_blocks": args.trunk_blocks, "photometric_norm": args.photometric_norm}
     cfg = TrainConfig(labels=str(labels), out=args.out, epochs=args.epochs, steps_per_epoch=args.steps,
                       batch_size=args.batch, lr=args.lr, seed=args.seed, straight_keep=args.straight_keep,
                       class_balanced=not args.no_balance, views=args.views, branches=args.branches,

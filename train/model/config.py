@@ -30,6 +30,7 @@ class TraceNetConfig:
     top1_hidden: int = 0               # top-1 head: pooled C (->top1_hidden) ->K; 0: one Linear
     mean: tuple = IMAGENET_MEAN        # input normalisation of 0..1 RGB pixels
     std: tuple = IMAGENET_STD
+    photometric_norm: str = "none"     # per-frame normalisation before the backbone (model/photometric.py)
 
     def __post_init__(self):
         for name in ("classes", "safe_zone_hw", "mean", "std"):  # JSON/YAML give lists
@@ -41,6 +42,9 @@ class TraceNetConfig:
             raise TraceNetError(f"safe zone {self.safe_zone_hw} must be smaller than the view {self.view_size}")
         if self.trunk_blocks and self.backbone != "efficientnet_lite0":
             raise TraceNetError(f"trunk_blocks applies to efficientnet_lite0 only, not {self.backbone}")
+        if self.photometric_norm not in ("none", "standardise", "grey_world"):
+            raise TraceNetError(f"photometric_norm must be none, standardise or grey_world, "
+                                f"not {self.photometric_norm!r}")
         if self.width_mult <= 0:
             raise TraceNetError(f"width_mult must be positive, got {self.width_mult}")
 

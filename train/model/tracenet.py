@@ -2,6 +2,10 @@
 
 Training runs it on 224x224 views; testing on the full image (sliding window for free).
 
+Optional per-frame photometric normalisation (cfg.photometric_norm, model/photometric.py) runs
+first, on the unpadded input: with its own statistics on a full frame, with the frame's
+statistics (``stats``, from the sampler) on a training view.
+
 Bottom-anchored grid: the distance head's last row must be exactly the standard view, which
 reaches the image bottom, so an input whose height H has (H - 224) % 16 != 0 is first padded
 at the TOP with pad = (224 - H) % 16 zero rows (zero = the mean colour after normalisation;
@@ -32,12 +36,14 @@ from runtime.layout import InputSpec, ModelLayout
 from .backbones import build_backbone
 from .config import TraceNetConfig
 from .heads import AttentionHead, DistanceHead, Top1Head
+from .photometric import PhotometricNorm
 
 
 class TraceNet(nn.Module):
     def __init__(self, cfg: TraceNetConfig, load_pretrained: bool = True):
         super().__init__()
         self.cfg = cfg
+        self.photometric = PhotometricNorm(cfg.photometric_norm, cfg.mean, cfg.std)
         self.backbone = build_backbone(cfg, load_pretrained=load_pretrained)
         c, k = self.backbone.out_channels, cfg.num_classes
         self.stride = self.backbone.stride                  # 16
@@ -62,24 +68,26 @@ class TraceNet(nn.Module):
         """Rows of zeros put above an input of this height to anchor the grid at its bottom."""
         return (self.cfg.view_size - int(height)) % self.stride
 
-    def _prepare(self, x):
+    def _prepare(self, x, stats=None):
         if not torch.jit.is_tracing():  # export traces one fixed size; skip the shape checks there
             self._check_input(x)
+        x = self.photometric(x, stats)   # identity unless cfg.photometric_norm
         pad = self.pad_top(x.shape[-2])  # a constant for a fixed-size export
         return F.pad(x, (0, 0, pad, 0)) if pad else x  # (N, 3, H + pad, W)
 
-    def forward(self, x) -> dict:
-        """x: (N, 3, H, W) normalised float -> dict(attention, ml, distance, top1)."""
-        f = self.backbone(self._prepare(x))     # (N, C, (H+pad)/16, ceil(W/16))
+    def forward(self, x, stats=None) -> dict:
+        """x: (N, 3, H, W) normalised float; stats: None or (N, 2, 3) frame statistics
+        (photometric.frame_statistics) -> dict(attention, ml, distance, top1)."""
+        f = self.backbone(self._prepare(x, stats))  # (N, C, (H+pad)/16, ceil(W/16))
         att = self.attention(f)                 # (N, K, h, w)
         return {"attention": att,
                 "ml": att.amax(dim=(2, 3)),     # (N, K) global max pooling
                 "distance": self.distance(f),   # (N, K, h - 13, w - 13)
                 "top1": self.top1(f)}           # (N, K)
 
-    def infer(self, x):
+    def infer(self, x, stats=None):
         """What is exported: (attention logits (N, K, h, w), distance metres (N, K, hd, wd))."""
-        f = self.backbone(self._prepare(x))
+        f = self.backbone(self._prepare(x, stats))
         return self.attention(f), self.distance(f)
 
     def output_hw(self, input_hw) -> tuple:
@@ -97,7 +105,7 @@ class TraceNet(nn.Module):
         return ModelLayout(
             classes=tuple(cfg.classes),
             input=InputSpec(int(input_hw[0]), int(input_hw[1]), "RGB", "NCHW-float",
-                            tuple(cfg.mean), tuple(cfg.std)),
+                            tuple(cfg.mean), tuple(cfg.std), cfg.photometric_norm),
             attention=AttentionLayout("attention", self.stride, self.attention_offset,
                                       self.attention_offset - pad),
             distance=DistanceLayout("distance", self.stride, self.distance_offset, self.distance_window,
