@@ -122,11 +122,41 @@ def test_default_campus_routes_have_what_the_demonstration_needs():
     assert len({len(r) for r in runs}) > 1, "every run is different (speed, stops)"
 
 
+def test_alternative_routes_branch_where_the_demo_did_not_and_change_nothing_else():
+    """--alt-routes: other demonstration routes through the demo route's junctions, approached
+    the same way, leaving by other branches; never on the test route's own roads; the world and
+    the demo / test drives are the ones without them."""
+    world, jobs, routes = plan_campus(0)
+    world2, jobs2, routes2 = plan_campus(0, alt_routes=2)
+    assert len(world2.cars) == len(world.cars) and routes2["demo"] == routes["demo"]
+    assert [j[0].name for j in jobs2] == [j[0].name for j in jobs] + ["alt_00", "alt_01"]
+    for a, b in zip(jobs, jobs2):
+        assert np.array_equal(a[0].frame_xy, b[0].frame_xy), a[0].name
+    demo, test, g = routes["demo"], routes["test"], world2.graph
+    demo_exit = {(a, b): c for a, b, c in zip(demo, demo[1:], demo[2:])}
+    test_only = {frozenset(p) for p in zip(test, test[1:])} - {frozenset(p) for p in zip(demo, demo[1:])}
+    branched = set()
+    for name in ("alt_00", "alt_01"):
+        nodes = routes2[name]
+        plan = next(j[0] for j in jobs2 if j[0].name == name)
+        assert plan.kind == "alt" and len(plan) > 300
+        here = {b for a, b, c in zip(nodes, nodes[1:], nodes[2:]) if demo_exit.get((a, b), c) != c}
+        assert here, f"{name} takes another branch at one of the demo route's junctions at least"
+        assert all(g.degree(b) >= 3 for b in here)
+        assert not any(frozenset(p) in test_only for p in zip(nodes, nodes[1:])), f"{name} drives the test roads"
+        branched |= here
+    assert len(branched) >= 3
+
+
 def test_sim_cli_rejects_bad_arguments(tmp_path):
     r = run_cli("sim", "--out", str(tmp_path / "x"), "--small", "--demo-drives", "0")
     assert r.returncode == 1 and r.stderr.startswith("error: ") and "--demo-drives" in r.stderr
     r = run_cli("sim", "--out", str(tmp_path / "x"), "--small", "--test-lighting", "noon")
     assert r.returncode == 1 and "noon" in r.stderr
+    r = run_cli("sim", "--out", str(tmp_path / "x"), "--small", "--alt-routes", "-1")
+    assert r.returncode == 1 and "--alt-routes" in r.stderr
+    r = run_cli("sim", "--out", str(tmp_path / "x"), "--small", "--only", "demo_09")
+    assert r.returncode == 1 and "demo_09" in r.stderr
 
 
 def test_show_draws_frames_and_an_mp4(small, tmp_path):

@@ -17,6 +17,11 @@ def add_arguments(p):
                    help="vary time of day and weather between the demonstration drives")
     p.add_argument("--test-lighting", default="dusk",
                    help="lighting of the test drive (day, morning, overcast, wet, evening, dusk)")
+    p.add_argument("--alt-routes", type=int, default=0, metavar="N",
+                   help="N more demonstration drives (alt_00..), each on another route through the demo route's "
+                        "junctions that takes other branches there and keeps off the test route's roads")
+    p.add_argument("--only", nargs="+", metavar="DRIVE",
+                   help="write only these drives (e.g. alt_00 alt_01); the others are planned, not rendered")
     p.add_argument("--workers", type=int, default=2, help="drives rendered in parallel (default 2)")
 
 
@@ -29,9 +34,11 @@ def run(args) -> int:
                          f"(choose from {', '.join(PRESETS)})")
     if args.demo_drives is not None and args.demo_drives < 1:
         raise ValueError("--demo-drives must be at least 1")
+    if args.alt_routes < 0:
+        raise ValueError("--alt-routes must be 0 or more")
     if args.workers < 1:
         raise ValueError("--workers must be at least 1")
     generate(args.out, seed=args.seed, small=args.small, demo_drives=args.demo_drives,
              vary_lighting=args.vary_lighting, test_lighting=args.test_lighting, workers=args.workers,
-             progress=lambda m: print(m, flush=True))
+             progress=lambda m: print(m, flush=True), only=args.only, alt_routes=args.alt_routes)
     return 0

@@ -136,9 +136,14 @@ def _work(i: int) -> str:
 
 
 def plan_campus(seed: int = 0, small: bool = False, demo_drives: int | None = None,
-                vary_lighting: bool = False, test_lighting: str = "dusk"):
-    """World, routes and every run, without rendering: (world, [(plan, light, meta)], routes)."""
-    from .layout import make_campus
+                vary_lighting: bool = False, test_lighting: str = "dusk", alt_routes: int = 0):
+    """World, routes and every run, without rendering: (world, [(plan, light, meta)], routes).
+
+    alt_routes: that many more demonstration drives, alt_00.., each on its own route through the
+    demo route's junctions taking other branches (layout.plan_alternative_routes).  Planned with
+    their own random streams after everything else, so the world and the demo / test drives are
+    the same as without them."""
+    from .layout import make_campus, plan_alternative_routes
 
     world, demo_nodes, test_nodes = make_campus(seed, small)
     n_demo = demo_drives if demo_drives is not None else (SMALL_DEMO_DRIVES if small else DEFAULT_DEMO_DRIVES)
@@ -164,7 +169,20 @@ def plan_campus(seed: int = 0, small: bool = False, demo_drives: int | None = No
         if is_test:
             extra["segments"] = familiar_segments(plan, demo_nodes)
         jobs.append((plan, light, extra))
-    return world, jobs, {"demo": demo_nodes, "test": test_nodes}
+    routes = {"demo": demo_nodes, "test": test_nodes}
+    alts = plan_alternative_routes(world.graph, np.random.default_rng([seed, 9]), demo_nodes, test_nodes,
+                                   alt_routes, small)
+    for j, nodes in enumerate(alts):
+        name = f"alt_{j:02d}"
+        run_rng = np.random.default_rng([seed, 10, j])
+        preset = DEMO_VARIED[j % len(DEMO_VARIED)] if vary_lighting else "day"
+        light = lighting_for_drive(preset, run_rng)
+        light["sun_azim"] = (sun_azim0 + run_rng.uniform(-40, 40)) % 360
+        route = RoutePath(world.graph, nodes, *_offsets(world, nodes, small), name=name)
+        plan = simulate_drive(route, run_rng, name, "alt", preset, int(run_rng.integers(2 ** 31)))
+        jobs.append((plan, light, {"world_seed": int(seed), "drive_index": n_demo + 1 + j}))
+        routes[name] = nodes
+    return world, jobs, routes
 
 
 def _offsets(world: World, nodes, small: bool = False) -> tuple:
@@ -185,7 +203,7 @@ def _remove_stale_drives(out: Path, names: set) -> None:
     import yaml
 
     for d in out.iterdir():
-        if d.is_dir() and re.fullmatch(r"(demo|test)_\d\d", d.name) and d.name not in names:
+        if d.is_dir() and re.fullmatch(r"(demo|test|alt)_\d\d", d.name) and d.name not in names:
             try:
                 meta = yaml.safe_load((d / "meta.yaml").read_text()) or {}
             except (OSError, yaml.YAMLError):
@@ -196,7 +214,7 @@ def _remove_stale_drives(out: Path, names: set) -> None:
 
 def generate(out_dir, seed: int = 0, small: bool = False, demo_drives: int | None = None,
              vary_lighting: bool = False, test_lighting: str = "dusk", workers: int = 2,
-             progress=print, only=None) -> dict:
+             progress=print, only=None, alt_routes: int = 0) -> dict:
     """Write the campus's drive logs and world.json under out_dir; returns a summary.
 
     only: names of the drives to write (e.g. ["test_00"]); the others are planned, not rendered,
@@ -207,7 +225,7 @@ def generate(out_dir, seed: int = 0, small: bool = False, demo_drives: int | Non
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
     camera = default_camera()
-    world, jobs, routes = plan_campus(seed, small, demo_drives, vary_lighting, test_lighting)
+    world, jobs, routes = plan_campus(seed, small, demo_drives, vary_lighting, test_lighting, alt_routes)
     all_jobs = jobs
     if only is not None:
         unknown = set(only) - {j[0].name for j in jobs}

@@ -25,7 +25,7 @@ V_MIN = 0.15           # m/s floor of the moving profile (stops are dwell times)
 @dataclass
 class DrivePlan:
     name: str
-    kind: str                      # "demo" or "test"
+    kind: str                      # "demo", "test" or "alt" (another demonstration route)
     route: RoutePath
     lighting: str
     seed: int

@@ -167,6 +167,32 @@ def plan_test_route(graph: RoadGraph, rng, demo: list, small: bool) -> list:
     return plan_route(graph, rng, target, score, attempts=1500 if small else 4000)
 
 
+def plan_alternative_routes(graph: RoadGraph, rng, demo: list, test: list, n: int, small: bool) -> list:
+    """n more demonstration routes through the demo route's junctions that take *other* branches
+    there (approaching them the way the demo route does), and stay off the test route's own roads
+    so that the test route stays unfamiliar.  Each route favours junctions the earlier ones did
+    not already branch at.  [] for n = 0."""
+    from .routes import plan_route, route_length
+
+    target = 50.0 if small else 230.0
+    demo_next = {(a, b): c for a, b, c in zip(demo, demo[1:], demo[2:])}  # approach -> the demo's exit
+    demo_edges = {frozenset(p) for p in zip(demo, demo[1:])}
+    test_only = {frozenset(p) for p in zip(test, test[1:])} - demo_edges
+    taken, routes = set(), []
+    for _ in range(n):
+        def score(nodes):
+            branch = {(a, b, c) for a, b, c in zip(nodes, nodes[1:], nodes[2:])
+                      if (a, b) in demo_next and demo_next[(a, b)] != c and graph.degree(b) >= 3}
+            new = len({b for _, b, _ in branch} - taken)
+            forbidden = sum(1 for p in zip(nodes, nodes[1:]) if frozenset(p) in test_only)
+            return 15 * new + 4 * len(branch) - 60 * forbidden - abs(route_length(graph, nodes) - target) / 6
+        nodes = plan_route(graph, rng, target, score, attempts=1500 if small else 4000)
+        taken |= {b for a, b, c in zip(nodes, nodes[1:], nodes[2:])
+                  if (a, b) in demo_next and demo_next[(a, b)] != c}
+        routes.append(nodes)
+    return routes
+
+
 # --- scenery ----------------------------------------------------------------------------
 class Occupancy:
     """Coarse raster of what is taken (roads and their verges, buildings, driveways)."""
