@@ -15,8 +15,8 @@ Two parts, joined here:
   With ``nhwc_uint8`` the stage also takes the camera's uint8 H x W x 3 frame in its own colour
   order and does Transpose, Cast, channel reverse (BGR -> RGB), Mul, Add: the preprocessing the
   runtime would otherwise do in numpy.  A model with per-frame photometric normalisation gets
-  it here too, after the mean / std and before the pad (GlobalAveragePool, Sub, Mul, Sqrt, Max,
-  Div for ``standardise``), so the robot normalises exactly as training did.
+  it here too, after the mean / std and before the pad (statistics by ReduceMean in float64,
+  then Sub, Max, Div for ``standardise``), so the robot normalises exactly as training did.
 
 A clean-up pass then turns Constant nodes into initializers, removes the exporter's Identity
 nodes (it deduplicates equal weights through them) and folds constant zero Pads into the Conv
@@ -141,7 +141,7 @@ def fold_pads(model):
     return clean(model)  # drops the pads initializers now unused
 
 
-def _input_stage(cfg, nhwc_uint8: bool, color: str):
+def _input_stage(cfg, nhwc_uint8: bool, color: str, opset: int = DEFAULT_OPSET):
     """(nodes, initializers, graph input) from INPUT to PADDED."""
     stride = 16
     mean, std = np.asarray(cfg.mean, np.float32), np.asarray(cfg.std, np.float32)
@@ -168,7 +168,7 @@ def _input_stage(cfg, nhwc_uint8: bool, color: str):
     else:
         inp = helper.make_tensor_value_info(INPUT, TensorProto.FLOAT, ["batch", 3, "height", "width"])
         h_axis, x = 2, INPUT
-    x = _photometric_nodes(cfg, x, const, node)
+    x = _photometric_nodes(cfg, x, const, node, opset)
     # pad = (view - H) mod 16 zero rows on top; Mod of int64 takes the divisor's sign, so 0..15
     h = node("Shape", [INPUT], "height", start=h_axis, end=h_axis + 1)
     short = node("Sub", [const("view", [cfg.view_size], np.int64), h], "view_minus_height")
@@ -179,21 +179,32 @@ def _input_stage(cfg, nhwc_uint8: bool, color: str):
     return nodes, inits, inp
 
 
-def _photometric_nodes(cfg, x, const, node) -> str:
+def _photometric_nodes(cfg, x, const, node, opset: int) -> str:
     """train/model/photometric.PhotometricNorm on the frame's own statistics, before the top pad
-    (so the pad rows do not count).  GlobalAveragePool is the per-channel mean over H x W in every
-    opset (ReduceMean moved its axes from attribute to input at opset 18)."""
+    (so the pad rows do not count).  The statistics are summed in float64 (ReduceMean; ORT has
+    no double GlobalAveragePool) and rounded to float32 as torch does, so both feed the network
+    the same pixels; the per-pixel ops are float32 in the torch order."""
     mode = cfg.photometric_norm
     if mode == "none":
         return x
     mean = np.asarray(cfg.mean, np.float32).reshape(1, 3, 1, 1)
     std = np.asarray(cfg.std, np.float32).reshape(1, 3, 1, 1)
-    mu = node("GlobalAveragePool", [x], "frame_mean")                   # (N, 3, 1, 1)
+    axes = const("hw_axes", [2, 3], np.int64)
+
+    def spatial_mean(t, name):  # ReduceMean took its axes as an attribute before opset 18
+        if opset >= 18:
+            return node("ReduceMean", [t, axes], name, keepdims=1)
+        return node("ReduceMean", [t], name, axes=[2, 3], keepdims=1)
+
+    x64 = node("Cast", [x], "x_double", to=TensorProto.DOUBLE)
+    mu64 = spatial_mean(x64, "frame_mean_double")                        # (N, 3, 1, 1)
+    mu = node("Cast", [mu64], "frame_mean", to=TensorProto.FLOAT)
     if mode == "standardise":
-        d = node("Sub", [x, mu], "centred")
-        var = node("GlobalAveragePool", [node("Mul", [d, d], "squared")], "frame_var")
-        sd = node("Max", [node("Sqrt", [var], "frame_std"), const("min_std", MIN_STD / std, np.float32)], "std_floor")
-        return node("Div", [d, sd], "photometric")
+        d64 = node("Sub", [x64, mu64], "centred_double")
+        var64 = spatial_mean(node("Mul", [d64, d64], "squared_double"), "frame_var_double")
+        sd = node("Cast", [node("Sqrt", [var64], "frame_std_double")], "frame_std", to=TensorProto.FLOAT)
+        sd = node("Max", [sd, const("min_std", MIN_STD / std, np.float32)], "std_floor")
+        return node("Div", [node("Sub", [x, mu], "centred"), sd], "photometric")
     # grey world: pixel = x * std + mean; out = (pixel * mean / max(pixel mean, floor) - mean) / std
     m, sdv = const("mean", mean, np.float32), const("std", std, np.float32)
     pm = node("Max", [node("Add", [node("Mul", [mu, sdv], "mean_scaled"), m], "pixel_mean"),
@@ -212,7 +223,7 @@ def build_graph(model, opset: int = DEFAULT_OPSET, nhwc_uint8: bool = True, colo
     if not nhwc_uint8 and color != "RGB":
         raise TraceNetError("the NCHW-float input is normalised RGB; BGR needs --nhwc-uint8")
     net = fold_pads(clean(export_network(model, opset)))
-    nodes, inits, inp = _input_stage(model.cfg, nhwc_uint8, color)
+    nodes, inits, inp = _input_stage(model.cfg, nhwc_uint8, color, int(opset))
     g = net.graph
     graph = helper.make_graph(nodes + list(g.node), "tracenet", [inp], list(g.output),
                               inits + list(g.initializer))

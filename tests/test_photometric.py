@@ -129,7 +129,7 @@ def test_export_puts_the_normalisation_in_the_graph(photo_ckpt, tmp_path, scene)
     report = export_checkpoint(photo_ckpt, out, (314, 628), log=lambda line: None)
     assert report["fp32"]["sliding_window"]["frames"][0]["attention_cells"] > 0
     ops = collections.Counter(n.op_type for n in onnx.load(str(out)).graph.node if n.name.startswith("input/"))
-    assert ops["GlobalAveragePool"] == (2 if mode == "standardise" else 1), ops
+    assert ops["ReduceMean"] == (2 if mode == "standardise" else 1) and ops["Cast"] >= 2, ops
     sess = ModelSession(out, warmup_runs=1)
     assert sess.layout.input.photometric_norm == mode
     # the robot's session on a dusk copy of a day frame sees (nearly) the day frame

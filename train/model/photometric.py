@@ -56,9 +56,13 @@ class PhotometricNorm(nn.Module):
 
     @staticmethod
     def statistics(x):
-        """(N, 3, H, W) -> (mu, sd), each (N, 3, 1, 1): the input's own per-channel statistics."""
-        mu = x.mean(dim=(2, 3), keepdim=True)
-        return mu, (x - mu).pow(2).mean(dim=(2, 3), keepdim=True).sqrt()
+        """(N, 3, H, W) -> (mu, sd), each (N, 3, 1, 1): the input's own per-channel statistics.
+        Summed in float64, as the exported graph does: float32 sums over 200k pixels differ
+        between torch and ONNX Runtime by ~1e-6, which a trained net amplifies past 1e-4."""
+        x64 = x.double()
+        mu = x64.mean(dim=(2, 3), keepdim=True)
+        sd = (x64 - mu).pow(2).mean(dim=(2, 3), keepdim=True).sqrt()
+        return mu.to(x.dtype), sd.to(x.dtype)
 
     def forward(self, x, stats=None):
         """x (N, 3, H, W) normalised; stats None (use x's own) or (N, 2, 3) from frame_statistics."""

@@ -1,0 +1,83 @@
+"""What per-frame photometric normalisation costs on the robot: the demo's net (EfficientNet-Lite0,
+10 blocks) exported with and without `--photometric-norm standardise`, fp32 and int8, timed
+alternating in one process on one pinned core (bench_inference's A/B child: the machine's load
+falls on both files alike).
+
+    .venv/bin/python bench/bench_photometric.py [--repeats 60] [--rounds 3]
+
+Random weights (speed only), int8 calibrated on 8 synthetic frames, as in bench_inference.py.
+Prints a Markdown table: machine, command, the plain file (the baseline, same run) against the
+normalising one, CPU ms per frame median / p90 and the difference.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import bench_inference as bi  # noqa: E402  (the same machine line, random net, child and percentiles)
+
+NET = ("efficientnet_lite0@10", 1.0)
+
+
+def build(folder: Path) -> dict:
+    """{(mode, precision): path} for mode none / standardise of one random net."""
+    import onnx
+
+    from export import graph, metadata, quantize
+    from export.verify import probe_frame
+
+    net = bi._random_net(*NET)
+    files = {}
+    for mode in ("none", "standardise"):
+        net.cfg.photometric_norm = mode  # the graph's input stage reads it; the weights stay the same
+        lay = net.layout((bi.H, bi.W), {"weights": "random (benchmark)"})
+        lay = dataclasses.replace(lay, input=dataclasses.replace(lay.input, layout="NHWC-uint8", color="BGR"))
+        path = folder / f"{mode}-fp32.onnx"
+        model = graph.build_graph(net)
+        metadata.set_metadata(model, metadata.metadata_props(lay, metadata.grid_note(net, (bi.H, bi.W))))
+        onnx.save(model, str(path))
+        q = folder / f"{mode}-int8.onnx"
+        quantize.quantize(path, q, lay, [probe_frame((bi.H, bi.W), seed=i) for i in range(8)])
+        files[(mode, "fp32")], files[(mode, "int8")] = path, q
+    return files
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=60, help="frames per file and process")
+    ap.add_argument("--rounds", type=int, default=3, help="processes per precision")
+    args = ap.parse_args(argv)
+    folder = Path(tempfile.mkdtemp(prefix="bench-photometric-"))
+    files = build(folder)
+    loads, rows = [os.getloadavg()[0]], []
+    for precision in ("fp32", "int8"):
+        plain, norm = [], []
+        for _ in range(args.rounds):
+            out = bi.run_child({"engine": "ab", "path": str(files[("none", precision)]),
+                                "path_b": str(files[("standardise", precision)]), "threads": 1,
+                                "repeats": args.repeats})
+            plain += out["ms"]
+            norm += out["ms_b"]
+            loads.append(os.getloadavg()[0])
+        a, b = bi.percentile(plain, 50), bi.percentile(norm, 50)
+        rows.append(f"| {NET[0]} {precision} | {a:.1f} / {bi.percentile(plain, 90):.1f} | "
+                    f"{b:.1f} / {bi.percentile(norm, 90):.1f} | {b - a:+.1f} ({100 * (b - a) / a:+.0f} %) | {len(plain)} |")
+    for p in folder.iterdir():
+        p.unlink()
+    folder.rmdir()
+    cmd = "python bench/bench_photometric.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    print(f"Machine: {bi.cpu_line()}; load average {min(loads):.1f}..{max(loads):.1f}. {time.strftime('%Y-%m-%d')}.\n"
+          f"Command: `{cmd.strip()}`\n\n"
+          "| file | plain (baseline): CPU ms median / p90 | `--photometric-norm standardise`: CPU ms median / p90 "
+          "| difference | frames each |\n|---|---|---|---|---|\n" + "\n".join(rows))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
