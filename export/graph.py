@@ -34,7 +34,7 @@ import torch.nn as nn
 from onnx import TensorProto, helper, numpy_helper
 
 from runtime.errors import TraceNetError
-from train.model.photometric import MIN_MEAN, MIN_STD
+from train.model.photometric import MIN_MEAN, MIN_STD, SUBSAMPLE
 
 INPUT = "image"
 PADDED = "padded"          # the network's input inside the joined graph
@@ -181,9 +181,10 @@ def _input_stage(cfg, nhwc_uint8: bool, color: str, opset: int = DEFAULT_OPSET):
 
 def _photometric_nodes(cfg, x, const, node, opset: int) -> str:
     """train/model/photometric.PhotometricNorm on the frame's own statistics, before the top pad
-    (so the pad rows do not count).  The statistics are summed in float64 (ReduceMean; ORT has
-    no double GlobalAveragePool) and rounded to float32 as torch does, so both feed the network
-    the same pixels; the per-pixel ops are float32 in the torch order."""
+    (so the pad rows do not count).  The statistics are those of every other row and column
+    (Slice), summed in float64 (ReduceMean; ORT has no double GlobalAveragePool) and rounded to
+    float32 as torch does, so both feed the network the same pixels; the per-pixel ops are
+    float32 in the torch order."""
     mode = cfg.photometric_norm
     if mode == "none":
         return x
@@ -196,7 +197,10 @@ def _photometric_nodes(cfg, x, const, node, opset: int) -> str:
             return node("ReduceMean", [t, axes], name, keepdims=1)
         return node("ReduceMean", [t], name, axes=[2, 3], keepdims=1)
 
-    x64 = node("Cast", [x], "x_double", to=TensorProto.DOUBLE)
+    step = const("every_other", [SUBSAMPLE, SUBSAMPLE], np.int64)
+    sub = node("Slice", [x, const("zeros_hw", [0, 0], np.int64), const("ends_hw", [2 ** 62, 2 ** 62], np.int64),
+                         axes, step], "subsample")                      # (N, 3, ceil(H/2), ceil(W/2))
+    x64 = node("Cast", [sub], "x_double", to=TensorProto.DOUBLE)
     mu64 = spatial_mean(x64, "frame_mean_double")                        # (N, 3, 1, 1)
     mu = node("Cast", [mu64], "frame_mean", to=TensorProto.FLOAT)
     if mode == "standardise":

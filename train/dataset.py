@@ -16,7 +16,7 @@ import torch
 
 from runtime.drivelog import read_drive
 from train.model.config import CLASSES
-from train.model.photometric import frame_statistics
+from train.model.photometric import SUBSAMPLE, frame_statistics
 from train.views import (KINDS, PartialLabel, crop, mirror_image, mirror_label, outside_zone_cells, safe_zone,
                          sample_views, stack_targets)
 
@@ -133,12 +133,12 @@ class ViewSampler:
 
     def _frame_statistics(self, img, params) -> np.ndarray:
         """The view's frame statistics: the frame under the view's light, colour, tone and noise
-        (geometry, shadows, blur and JPEG move the statistics little and are left out), on every
-        other row and column: a subsample, not an average, so the std keeps the fine detail."""
+        (geometry, shadows, blur and JPEG move the statistics little and are left out), rendered
+        on the rows and columns the statistics read (photometric.SUBSAMPLE)."""
         if params is not None:
-            small = np.ascontiguousarray(img[::2, ::2])
+            small = np.ascontiguousarray(img[::SUBSAMPLE, ::SUBSAMPLE])
             light = replace(params, geometric=None, shadows=[], blur_sigma=None, motion=None, jpeg_quality=None)
-            img, _ = self.augmenter.apply(small, light)
+            return frame_statistics(self.augmenter.apply(small, light)[0], self.mean, self.std, step=1)
         return frame_statistics(img, self.mean, self.std)
 
     def class_counts(self) -> dict:

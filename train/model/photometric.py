@@ -30,12 +30,17 @@ from .config import IMAGENET_MEAN, IMAGENET_STD
 MODES = ("none", "standardise", "grey_world")
 MIN_STD = 0.02
 MIN_MEAN = 0.02
+# statistics from every other row and column: a subsample (not an average, which would lower the
+# std), 1/4 of the work on the robot (docs/benchmarks.md), the same numbers to ~1e-3
+SUBSAMPLE = 2
 
 
-def frame_statistics(image_bgr: np.ndarray, mean=IMAGENET_MEAN, std=IMAGENET_STD) -> np.ndarray:
-    """(2, 3) float32: per-channel mean and std of a uint8 BGR frame, RGB order, normalised units
-    (what PhotometricNorm.statistics computes on the normalised tensor of the same frame)."""
-    rgb = image_bgr.reshape(-1, 3)[:, ::-1].astype(np.float64) / 255.0          # (H*W, 3)
+def frame_statistics(image_bgr: np.ndarray, mean=IMAGENET_MEAN, std=IMAGENET_STD, step: int = SUBSAMPLE) -> np.ndarray:
+    """(2, 3) float32: per-channel mean and std of a uint8 BGR frame's every other row and column
+    (step; 1 for an image that is already that subsample), RGB order, normalised units: what
+    PhotometricNorm.statistics computes on the normalised tensor of the same frame."""
+    sub = image_bgr[::step, ::step]
+    rgb = sub.reshape(-1, 3)[:, ::-1].astype(np.float64) / 255.0               # (H*W/4, 3)
     m, s = rgb.mean(axis=0), rgb.std(axis=0)
     std = np.asarray(std, np.float64)
     return np.stack([(m - np.asarray(mean, np.float64)) / std, s / std]).astype(np.float32)
@@ -56,10 +61,11 @@ class PhotometricNorm(nn.Module):
 
     @staticmethod
     def statistics(x):
-        """(N, 3, H, W) -> (mu, sd), each (N, 3, 1, 1): the input's own per-channel statistics.
+        """(N, 3, H, W) -> (mu, sd), each (N, 3, 1, 1): the input's own per-channel statistics
+        (every other row and column).
         Summed in float64, as the exported graph does: float32 sums over 200k pixels differ
         between torch and ONNX Runtime by ~1e-6, which a trained net amplifies past 1e-4."""
-        x64 = x.double()
+        x64 = x[:, :, ::SUBSAMPLE, ::SUBSAMPLE].double()
         mu = x64.mean(dim=(2, 3), keepdim=True)
         sd = (x64 - mu).pow(2).mean(dim=(2, 3), keepdim=True).sqrt()
         return mu.to(x.dtype), sd.to(x.dtype)
