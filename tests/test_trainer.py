@@ -154,3 +154,11 @@ def test_photometric_norm_trains_with_frame_statistics_and_is_recorded(tmp_path)
     assert net.photometric.mode == "standardise"
     rows = list(csv.DictReader(open(tmp_path / "photo" / "metrics.csv")))
     assert float(rows[0]["loss_ml"]) > 0 and 0.0 <= float(rows[0]["val_top1"]) <= 1.0
+
+
+def test_cli_rejects_an_unknown_photometric_mode(tmp_path):
+    index = make_labelled_drives(tmp_path)
+    r = subprocess.run([sys.executable, "-m", "tracenet.cli", "train", str(index), "--out", str(tmp_path / "o"),
+                        "--photometric-norm", "histogram"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 1 and r.stderr.startswith("error: --photometric-norm 'histogram'"), r.stderr
+    assert "Traceback" not in r.stderr and not (tmp_path / "o").exists()

@@ -14,8 +14,8 @@ def add_arguments(p):
                    help="'imagenet' (weights shipped in an installed package) or a local state-dict file")
     p.add_argument("--trunk-blocks", type=int, default=0,
                    help="efficientnet_lite0: keep the first N of its 11 MBConv blocks (10: 0.90 GMAC; 0: all)")
-    p.add_argument("--photometric-norm", default="none", choices=("none", "standardise", "grey_world"),
-                   help="per-frame colour statistics normalisation in the model's preprocessing (exported "
+    p.add_argument("--photometric-norm", default="none", metavar="MODE",
+                   help="none | standardise | grey_world: per-frame colour statistics normalisation in the model's preprocessing (exported "
                         "inside the graph): standardise = each channel to the training mean / std")
     p.add_argument("--epochs", type=int, default=10)
     p.add_argument("--steps", type=int, default=100, help="steps per epoch")
@@ -52,6 +52,10 @@ def run(args) -> int:
         labels = labels / "labels-index.json"
     if not labels.is_file():
         raise FileNotFoundError(f"{labels}: no labels index (run `tracenet label` first)")
+    from train.model.config import PHOTOMETRIC_MODES
+
+    if args.photometric_norm not in PHOTOMETRIC_MODES:
+        raise ValueError(f"--photometric-norm '{args.photometric_norm}': use {', '.join(PHOTOMETRIC_MODES)}")
     if not set(args.views) <= set("SPN") or not args.views:
         raise ValueError(f"--views '{args.views}': use letters from S, P, N")
     pretrained = None if args.pretrained in (None, "none") else args.pretrained

@@ -11,6 +11,7 @@ from runtime.errors import TraceNetError
 CLASSES = ("straight", "left", "right")
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
+PHOTOMETRIC_MODES = ("none", "standardise", "grey_world")  # train/model/photometric.py
 
 
 @dataclass
@@ -42,8 +43,8 @@ class TraceNetConfig:
             raise TraceNetError(f"safe zone {self.safe_zone_hw} must be smaller than the view {self.view_size}")
         if self.trunk_blocks and self.backbone != "efficientnet_lite0":
             raise TraceNetError(f"trunk_blocks applies to efficientnet_lite0 only, not {self.backbone}")
-        if self.photometric_norm not in ("none", "standardise", "grey_world"):
-            raise TraceNetError(f"photometric_norm must be none, standardise or grey_world, "
+        if self.photometric_norm not in PHOTOMETRIC_MODES:
+            raise TraceNetError(f"photometric_norm must be one of {', '.join(PHOTOMETRIC_MODES)}, "
                                 f"not {self.photometric_norm!r}")
         if self.width_mult <= 0:
             raise TraceNetError(f"width_mult must be positive, got {self.width_mult}")

@@ -25,9 +25,9 @@ import numpy as np
 import torch
 import torch.nn as nn
 
-from .config import IMAGENET_MEAN, IMAGENET_STD
+from .config import IMAGENET_MEAN, IMAGENET_STD, PHOTOMETRIC_MODES
 
-MODES = ("none", "standardise", "grey_world")
+MODES = PHOTOMETRIC_MODES
 MIN_STD = 0.02
 MIN_MEAN = 0.02
 # statistics from every other row and column: a subsample (not an average, which would lower the
