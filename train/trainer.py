@@ -136,9 +136,11 @@ def validate(model, store, examples, cfg: TraceNetConfig, frozen=(), max_views=3
             img = store.image(e.drive, e.frame)
             x0, y0 = standard_view(img.shape[:2], e.label, cfg.view_size)
             crops.append(np.ascontiguousarray(img[y0:y0 + cfg.view_size, x0:x0 + cfg.view_size]))
-            stats.append(frame_statistics(img, cfg.mean, cfg.std))
+            if cfg.photometric_norm != "none":  # the view is normalised with its frame's statistics
+                stats.append(frame_statistics(img, cfg.mean, cfg.std))
         device = next(model.parameters()).device
-        out = model(to_tensor(crops, cfg.mean, cfg.std).to(device), torch.from_numpy(np.stack(stats)).to(device))
+        given = torch.from_numpy(np.stack(stats)).to(device) if stats else None
+        out = model(to_tensor(crops, cfg.mean, cfg.std).to(device), given)
         cls = torch.tensor([e.label.cls for e in chunk], device=device)
         right1 += int((out["top1"].argmax(1) == cls).sum())
         p = torch.sigmoid(out["ml"]) >= cfg.threshold

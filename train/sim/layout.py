@@ -178,17 +178,21 @@ def plan_alternative_routes(graph: RoadGraph, rng, demo: list, test: list, n: in
     demo_next = {(a, b): c for a, b, c in zip(demo, demo[1:], demo[2:])}  # approach -> the demo's exit
     demo_edges = {frozenset(p) for p in zip(demo, demo[1:])}
     test_only = {frozenset(p) for p in zip(test, test[1:])} - demo_edges
+
+    def branches(nodes) -> set:
+        """(approach, junction, exit) steps where the route leaves a demo junction another way."""
+        return {(a, b, c) for a, b, c in zip(nodes, nodes[1:], nodes[2:])
+                if (a, b) in demo_next and demo_next[(a, b)] != c and graph.degree(b) >= 3}
+
     taken, routes = set(), []
     for _ in range(n):
         def score(nodes):
-            branch = {(a, b, c) for a, b, c in zip(nodes, nodes[1:], nodes[2:])
-                      if (a, b) in demo_next and demo_next[(a, b)] != c and graph.degree(b) >= 3}
+            branch = branches(nodes)
             new = len({b for _, b, _ in branch} - taken)
             forbidden = sum(1 for p in zip(nodes, nodes[1:]) if frozenset(p) in test_only)
             return 15 * new + 4 * len(branch) - 60 * forbidden - abs(route_length(graph, nodes) - target) / 6
         nodes = plan_route(graph, rng, target, score, attempts=1500 if small else 4000)
-        taken |= {b for a, b, c in zip(nodes, nodes[1:], nodes[2:])
-                  if (a, b) in demo_next and demo_next[(a, b)] != c}
+        taken |= {b for _, b, _ in branches(nodes)}
         routes.append(nodes)
     return routes
 
