@@ -37,11 +37,12 @@ sys.path.insert(0, str(REPO))
 
 H, W = 314, 628
 SECTION = "## Full-image inference: ONNX Runtime vs torch eager (bench/bench_inference.py)"
-# "name@N": TraceNetConfig.trunk_blocks = N (efficientnet_lite0 without its last residual block(s))
+# "name@N": TraceNetConfig.trunk_blocks = N (efficientnet_lite0 without its last residual block(s));
+# "+MODE": TraceNetConfig.photometric_norm = MODE (its statistics and affine run in the graph)
 LIGHT = [("mobilenetv2", 1.0), ("mobilenetv2", 0.75), ("mobilenetv2", 0.5), ("efficientnet_lite0", 1.0),
-         ("efficientnet_lite0@10", 1.0), ("efficientnet_lite0@9", 1.0)]
+         ("efficientnet_lite0@10", 1.0), ("efficientnet_lite0@10+standardise", 1.0), ("efficientnet_lite0@9", 1.0)]
 BASELINE = ("vgg16", 1.0)
-ROBOT = ("efficientnet_lite0@10", 1.0)  # what `make demo` trains: the targets are judged on it
+ROBOT = ("efficientnet_lite0@10+standardise", 1.0)  # what `make demo` trains: the targets are judged on it
 
 
 # --- the measuring child: one process per (model, engine, threads) ----------------------------
@@ -123,9 +124,10 @@ def _random_net(backbone, width):
     from train.model import TraceNetConfig, build_model
 
     torch.manual_seed(0)
-    name, _, blocks = backbone.partition("@")
-    net = build_model(TraceNetConfig(backbone=name, width_mult=width, trunk_blocks=int(blocks or 0)),
-                      load_pretrained=False)
+    spec, _, photometric = backbone.partition("+")
+    name, _, blocks = spec.partition("@")
+    net = build_model(TraceNetConfig(backbone=name, width_mult=width, trunk_blocks=int(blocks or 0),
+                                     photometric_norm=photometric or "none"), load_pretrained=False)
     for m in net.modules():  # BatchNorm statistics of random frames: unit-scale activations
         if isinstance(m, torch.nn.BatchNorm2d):
             m.reset_running_stats()
@@ -198,6 +200,18 @@ def run_child(spec: dict) -> dict:
     if proc.returncode != 0:
         raise RuntimeError(f"benchmark child {spec} failed: {proc.stderr.strip().splitlines()[-1:]}")
     return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def ab(path_a, path_b, repeats: int, rounds: int) -> tuple:
+    """CPU ms per frame of two files alternating in one pinned process, `rounds` processes:
+    (times of a, times of b, load averages seen)."""
+    a, b, loads = [], [], [os.getloadavg()[0]]
+    for _ in range(rounds):
+        out = run_child({"engine": "ab", "path": str(path_a), "path_b": str(path_b), "threads": 1, "repeats": repeats})
+        a += out["ms"]
+        b += out["ms_b"]
+        loads.append(os.getloadavg()[0])
+    return a, b, loads
 
 
 def percentile(xs, q):
@@ -331,7 +345,8 @@ def render(samples, gmac, loads, command) -> str:
             f"Machine: {cpu_line()}; load average {min(loads):.1f}..{max(loads):.1f} during the run (2 cores shared with "
             f"other jobs). ONNX Runtime {onnxruntime.__version__}, torch {torch.__version__}. {time.strftime('%Y-%m-%d')}.\n"
             f"Command: `{command}`\n\n"
-            "Random weights (speed only); int8 = QDQ u8s8 per channel, calibrated on 8 synthetic frames. One 628x314 "
+            "Random weights (speed only); int8 = QDQ u8s8 per channel, calibrated on 8 synthetic frames, the first "
+            "three convolutions left in float as `tracenet export --int8` does (export/quantize.py). One 628x314 "
             "BGR frame per run; ONNX Runtime through runtime.inference.ModelSession (uint8 frame in, preprocessing in "
             "the graph, no spinning), torch eager = TraceNet.infer on the normalised tensor, no_grad. "
             "**1 core** = one thread, process pinned to one core: *CPU ms* is the process's CPU time per frame "

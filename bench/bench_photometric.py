@@ -57,14 +57,9 @@ def main(argv=None) -> int:
     files = build(folder)
     loads, rows = [os.getloadavg()[0]], []
     for precision in ("fp32", "int8"):
-        plain, norm = [], []
-        for _ in range(args.rounds):
-            out = bi.run_child({"engine": "ab", "path": str(files[("none", precision)]),
-                                "path_b": str(files[("standardise", precision)]), "threads": 1,
-                                "repeats": args.repeats})
-            plain += out["ms"]
-            norm += out["ms_b"]
-            loads.append(os.getloadavg()[0])
+        plain, norm, seen = bi.ab(files[("none", precision)], files[("standardise", precision)],
+                                  args.repeats, args.rounds)
+        loads += seen
         a, b = bi.percentile(plain, 50), bi.percentile(norm, 50)
         rows.append(f"| {NET[0]} {precision} | {a:.1f} / {bi.percentile(plain, 90):.1f} | "
                     f"{b:.1f} / {bi.percentile(norm, 90):.1f} | {b - a:+.1f} ({100 * (b - a) / a:+.0f} %) | {len(plain)} |")

@@ -13,10 +13,12 @@ Two parts, joined here:
   traced F.pad bakes in the pad of the tracing size (6 rows for H = 314: wrong at H = 224) and
   the exporter spells a dynamic one as ~20 shape nodes; here it is Shape, Sub, Mod, Concat, Pad.
   With ``nhwc_uint8`` the stage also takes the camera's uint8 H x W x 3 frame in its own colour
-  order and does Transpose, Cast, channel reverse (BGR -> RGB), Mul, Add: the preprocessing the
-  runtime would otherwise do in numpy.  A model with per-frame photometric normalisation gets
-  it here too, after the mean / std and before the pad (statistics by ReduceMean in float64,
-  then Sub, Max, Div for ``standardise``), so the robot normalises exactly as training did.
+  order and does Transpose, Cast, Mul, Add: the preprocessing the runtime would otherwise do in
+  numpy.  The BGR -> RGB channel reverse is folded into the first convolution's weights rather
+  than run on every frame.  A model with per-frame photometric normalisation gets it here too,
+  before the pad (statistics by ReduceMean in float64 on every other row and column, folded
+  with the mean / std into one per-frame scale and shift), so the robot normalises exactly as
+  training did; the frame still passes through two elementwise ops, not four.
 
 A clean-up pass then turns Constant nodes into initializers, removes the exporter's Identity
 nodes (it deduplicates equal weights through them) and folds constant zero Pads into the Conv
@@ -24,6 +26,7 @@ that follows (fold_pads), so the file reads as the network it is.
 """
 from __future__ import annotations
 
+import copy
 import io
 import warnings
 
@@ -45,15 +48,29 @@ OPSETS = range(17, 21)     # what torch 2.13's TorchScript exporter writes and O
 
 
 class Network(nn.Module):
-    """padded normalised NCHW -> (attention logits, distance metres): TraceNet.infer minus _prepare."""
+    """padded NCHW in the backbone's own input units -> (attention logits, distance metres):
+    TraceNet.infer minus _prepare and minus the backbone's per-channel input adapter (if it has
+    one), both of which the input stage does."""
 
     def __init__(self, net):
         super().__init__()
-        self.net = net
+        self.net = copy.deepcopy(net)
+        if input_adapter(net) is not None:
+            self.net.backbone.input_adapter = nn.Identity()
 
     def forward(self, x):
         f = self.net.backbone(x)
         return self.net.attention(f), self.net.distance(f)
+
+
+def input_adapter(model):
+    """(scale, shift), each (3,) float32 RGB, of the backbone's first step z -> z * scale + shift
+    (EfficientNet-Lite's ImageNet -> Lite normalisation), or None."""
+    a = getattr(model.backbone, "input_adapter", None)
+    if a is None:
+        return None
+    return (a.scale.detach().numpy().reshape(3).astype(np.float32),
+            a.shift.detach().numpy().reshape(3).astype(np.float32))
 
 
 def export_network(model, opset: int = DEFAULT_OPSET, trace_hw=(320, 640)):
@@ -69,7 +86,6 @@ def export_network(model, opset: int = DEFAULT_OPSET, trace_hw=(320, 640)):
             dynamic_axes={PADDED: {0: "batch", 2: "padded_height", 3: "width"},
                           OUTPUTS[0]: {0: "batch", 2: "attention_height", 3: "attention_width"},
                           OUTPUTS[1]: {0: "batch", 2: "distance_height", 3: "distance_width"}})
-    model.eval()
     return onnx.load_from_string(buf.getvalue())
 
 
@@ -141,13 +157,28 @@ def fold_pads(model):
     return clean(model)  # drops the pads initializers now unused
 
 
-def _input_stage(cfg, nhwc_uint8: bool, color: str, opset: int = DEFAULT_OPSET):
-    """(nodes, initializers, graph input) from INPUT to PADDED."""
-    stride = 16
-    mean, std = np.asarray(cfg.mean, np.float32), np.asarray(cfg.std, np.float32)
+def _input_stage(model, nhwc_uint8: bool, color: str, opset: int = DEFAULT_OPSET):
+    """(nodes, initializers, graph input) from INPUT to PADDED.
+
+    Everything between the input and the first convolution is one per-channel affine step,
+    x * A + C: ImageNet normalisation, the per-frame photometric normalisation (A, C then depend
+    on the frame's statistics) and the backbone's input adapter.  The frame passes through Cast,
+    Mul, Add and the top rows' Concat: four full-frame ops, where running the model's steps one
+    by one takes nine.  The stage keeps the input's channel order: for a BGR camera the first
+    convolution takes its input channels reversed instead (reverse_first_conv_channels)."""
+    cfg = model.cfg
+    order = [2, 1, 0] if nhwc_uint8 and color == "BGR" else [0, 1, 2]  # the input's channels, in RGB terms
+    per_channel = (1, 3, 1, 1)
+
+    def channels(v):
+        return np.asarray(v, np.float32)[order].reshape(per_channel)
+
+    mean, std = channels(cfg.mean), channels(cfg.std)
+    adapter = input_adapter(model)
+    a_scale, a_shift = (channels(adapter[0]), channels(adapter[1])) if adapter else (1.0 + 0 * mean, 0 * mean)
     nodes, inits = [], []
 
-    def const(name, value, dtype):
+    def const(name, value, dtype=np.float32):
         inits.append(numpy_helper.from_array(np.asarray(value, dtype), STAGE_PREFIX + name))
         return STAGE_PREFIX + name
 
@@ -160,62 +191,106 @@ def _input_stage(cfg, nhwc_uint8: bool, color: str, opset: int = DEFAULT_OPSET):
         h_axis = 1
         x = node("Transpose", [INPUT], "nchw_uint8", perm=[0, 3, 1, 2])  # on bytes: 4x less to move
         x = node("Cast", [x], "nchw", to=TensorProto.FLOAT)
-        if color == "BGR":  # the network was trained on RGB
-            x = node("Gather", [x, const("bgr_to_rgb", [2, 1, 0], np.int64)], "rgb", axis=1)
-        # (pixel / 255 - mean) / std == pixel * scale + bias
-        x = node("Mul", [x, const("scale", (1.0 / (255.0 * std)).reshape(1, 3, 1, 1), np.float32)], "scaled")
-        x = node("Add", [x, const("bias", (-mean / std).reshape(1, 3, 1, 1), np.float32)], "normalised")
+        # normalised = (pixel / 255 - mean) / std = pixel * scale + bias
+        scale, bias = 1.0 / (255.0 * std), -mean / std
     else:
         inp = helper.make_tensor_value_info(INPUT, TensorProto.FLOAT, ["batch", 3, "height", "width"])
         h_axis, x = 2, INPUT
-    x = _photometric_nodes(cfg, x, const, node, opset)
-    # pad = (view - H) mod 16 zero rows on top; Mod of int64 takes the divisor's sign, so 0..15
+        scale, bias = 1.0 + 0 * mean, 0 * mean
+    a, c = _photometric_affine(cfg.photometric_norm, x, scale, bias, mean, std, const, node, opset, nhwc_uint8)
+    # then the adapter: (x * a + c) * a_scale + a_shift
+    if isinstance(a, np.ndarray):
+        a, c = const("gain", a * a_scale), const("offset", c * a_scale + a_shift)
+    else:
+        a = node("Mul", [a, const("adapter_scale", a_scale)], "gain")
+        c = node("Add", [node("Mul", [c, const("adapter_scale_again", a_scale)], "offset_scaled"),
+                         const("adapter_shift", a_shift)], "offset")
+    x = node("Add", [node("Mul", [x, a], "scaled"), c], "normalised")
+    # the grid is anchored at the bottom: (view - H) mod 16 rows on top, holding what the model's
+    # zero pad becomes after the adapter (a_shift); Mod of int64 takes the divisor's sign: 0..15
+    shape = node("Shape", [x], "shape")
     h = node("Shape", [INPUT], "height", start=h_axis, end=h_axis + 1)
     short = node("Sub", [const("view", [cfg.view_size], np.int64), h], "view_minus_height")
-    pad = node("Mod", [short, const("stride", [stride], np.int64)], "pad_rows")
-    pads = node("Concat", [const("zeros2", [0, 0], np.int64), pad, const("zeros5", [0] * 5, np.int64)],
-                "pads", axis=0)
-    nodes.append(helper.make_node("Pad", [x, pads], [PADDED], name=STAGE_PREFIX + "pad_top", mode="constant"))
+    rows = node("Mod", [short, const("stride", [16], np.int64)], "pad_rows")
+    n_c = node("Slice", [shape, const("zero", [0], np.int64), const("two", [2], np.int64)], "batch_channels")
+    w = node("Slice", [shape, const("three", [3], np.int64), const("four", [4], np.int64)], "width")
+    top_shape = node("Concat", [n_c, rows, w], "top_shape", axis=0)
+    top = node("Expand", [const("top_value", a_shift), top_shape], "top_rows")
+    nodes.append(helper.make_node("Concat", [top, x], [PADDED], name=STAGE_PREFIX + "pad_top", axis=2))
     return nodes, inits, inp
 
 
-def _photometric_nodes(cfg, x, const, node, opset: int) -> str:
-    """train/model/photometric.PhotometricNorm on the frame's own statistics, before the top pad
-    (so the pad rows do not count).  The statistics are those of every other row and column
-    (Slice), summed in float64 (ReduceMean; ORT has no double GlobalAveragePool) and rounded to
-    float32 as torch does, so both feed the network the same pixels; the per-pixel ops are
-    float32 in the torch order."""
-    mode = cfg.photometric_norm
+def _photometric_affine(mode, x, scale, bias, mean, std, const, node, opset: int, nhwc_uint8: bool):
+    """(a, c) with train/model/photometric.PhotometricNorm(x * scale + bias) == x * a + c per
+    channel: numpy arrays for "none", else (N, 3, 1, 1) tensors from the frame's own statistics
+    (every other row and column, summed in float64 as torch does), taken before the top pad so
+    the pad rows do not count."""
     if mode == "none":
-        return x
-    mean = np.asarray(cfg.mean, np.float32).reshape(1, 3, 1, 1)
-    std = np.asarray(cfg.std, np.float32).reshape(1, 3, 1, 1)
-    axes = const("hw_axes", [2, 3], np.int64)
+        return scale, bias
+    mu, sd = _frame_statistics_nodes(x, const, node, opset, nhwc_uint8, need_std=mode == "standardise")
+    if mode == "standardise":
+        # (x * scale + bias - mu_n) / max(sd_n, floor) with mu_n = mu * scale + bias, sd_n = sd * scale:
+        # a = scale / max(sd * scale, floor), c = -mu * a
+        sd_n = node("Max", [node("Mul", [sd, const("scale", scale)], "frame_std_normalised"),
+                            const("min_std", MIN_STD / std)], "std_floor")
+        a = node("Div", [const("scale_again", scale), sd_n], "photometric_gain")
+        return a, node("Neg", [node("Mul", [mu, a], "mean_times_gain")], "photometric_offset")
+    # grey world in 0..1 pixel units p = (x * scale + bias) * std + mean = x * ps + pb:
+    # out = (p * g - mean) / std with g = mean / max(mean of p, floor): a = ps * g / std, c = (pb * g - mean) / std
+    ps, pb = scale * std, bias * std + mean
+    pm = node("Add", [node("Mul", [mu, const("p_scale", ps)], "mean_scaled"), const("p_bias", pb)], "pixel_mean")
+    g = node("Div", [const("mean", mean), node("Max", [pm, const("min_mean", MIN_MEAN + 0 * mean)], "mean_floor")],
+             "grey_gains")
+    a = node("Mul", [g, const("ps_over_std", ps / std)], "photometric_gain")
+    c = node("Sub", [node("Mul", [g, const("pb_over_std", pb / std)], "gains_biased"), const("mean_over_std", mean / std)],
+             "photometric_offset")
+    return a, c
+
+
+def _frame_statistics_nodes(x, const, node, opset: int, nhwc_uint8: bool, need_std: bool):
+    """Per-channel mean (and std) of every other row and column, float64 sums, as (N, 3, 1, 1)
+    float32 in x's units.  On the uint8 input they are read from the NHWC bytes (a Slice of
+    bytes is the cheapest subsample) and the tiny result is transposed to channels-first."""
+    hw = [1, 2] if nhwc_uint8 else [2, 3]
+    axes, src = const("hw_axes", hw, np.int64), INPUT if nhwc_uint8 else x
 
     def spatial_mean(t, name):  # ReduceMean took its axes as an attribute before opset 18
         if opset >= 18:
             return node("ReduceMean", [t, axes], name, keepdims=1)
-        return node("ReduceMean", [t], name, axes=[2, 3], keepdims=1)
+        return node("ReduceMean", [t], name, axes=hw, keepdims=1)
 
     step = const("every_other", [SUBSAMPLE, SUBSAMPLE], np.int64)
-    sub = node("Slice", [x, const("zeros_hw", [0, 0], np.int64), const("ends_hw", [2 ** 62, 2 ** 62], np.int64),
-                         axes, step], "subsample")                      # (N, 3, ceil(H/2), ceil(W/2))
+    sub = node("Slice", [src, const("zeros_hw", [0, 0], np.int64), const("ends_hw", [2 ** 62, 2 ** 62], np.int64),
+                         axes, step], "subsample")             # (N, ceil(H/2), ceil(W/2), 3) or (N, 3, ...)
     x64 = node("Cast", [sub], "x_double", to=TensorProto.DOUBLE)
-    mu64 = spatial_mean(x64, "frame_mean_double")                        # (N, 3, 1, 1)
-    mu = node("Cast", [mu64], "frame_mean", to=TensorProto.FLOAT)
-    if mode == "standardise":
-        d64 = node("Sub", [x64, mu64], "centred_double")
-        var64 = spatial_mean(node("Mul", [d64, d64], "squared_double"), "frame_var_double")
-        sd = node("Cast", [node("Sqrt", [var64], "frame_std_double")], "frame_std", to=TensorProto.FLOAT)
-        sd = node("Max", [sd, const("min_std", MIN_STD / std, np.float32)], "std_floor")
-        return node("Div", [node("Sub", [x, mu], "centred"), sd], "photometric")
-    # grey world: pixel = x * std + mean; out = (pixel * mean / max(pixel mean, floor) - mean) / std
-    m, sdv = const("mean", mean, np.float32), const("std", std, np.float32)
-    pm = node("Max", [node("Add", [node("Mul", [mu, sdv], "mean_scaled"), m], "pixel_mean"),
-                      const("min_mean", np.full((1, 3, 1, 1), MIN_MEAN, np.float32), np.float32)], "mean_floor")
-    pixel = node("Add", [node("Mul", [x, sdv], "x_scaled"), m], "pixels")
-    balanced = node("Mul", [pixel, node("Div", [m, pm], "gains")], "balanced_pixels")
-    return node("Div", [node("Sub", [balanced, m], "balanced_centred"), sdv], "photometric")
+    mu64 = spatial_mean(x64, "frame_mean_double")                # (N, 1, 1, 3) or (N, 3, 1, 1)
+
+    def to_float_nchw(t, name):
+        t = node("Cast", [t], name + "_nhwc" if nhwc_uint8 else name, to=TensorProto.FLOAT)
+        return node("Transpose", [t], name, perm=[0, 3, 1, 2]) if nhwc_uint8 else t
+
+    mu = to_float_nchw(mu64, "frame_mean")
+    if not need_std:
+        return mu, None
+    # var = E[x^2] - E[x]^2: in float64 on pixel values (sums of integers below 2^53: exact) the
+    # cancellation costs ~1e-11, and it avoids a broadcast Sub over the subsample (0.5 ms here)
+    sq64 = spatial_mean(node("Mul", [x64, x64], "squared_double"), "frame_mean_square_double")
+    var64 = node("Sub", [sq64, node("Mul", [mu64, mu64], "mean_squared_double")], "frame_var_double")
+    return mu, to_float_nchw(node("Sqrt", [var64], "frame_std_double"), "frame_std")
+
+
+def reverse_first_conv_channels(model) -> None:
+    """The network's first Conv takes its input channels in reverse order (BGR input, weights
+    trained on RGB): conv(reverse(x), W) == conv(x, W[:, ::-1]).  In place."""
+    g = model.graph
+    users = [n for n in g.node if PADDED in n.input]
+    inits = {t.name: t for t in g.initializer}
+    if len(users) != 1 or users[0].op_type != "Conv" or users[0].input[1] not in inits \
+            or sum(users[0].input[1] in n.input for n in g.node) != 1:
+        raise TraceNetError("cannot fold the BGR -> RGB channel order into the first convolution "
+                            f"(the network's input feeds {[n.op_type for n in users]}); export with --color RGB")
+    w = inits[users[0].input[1]]
+    w.CopyFrom(numpy_helper.from_array(np.ascontiguousarray(numpy_helper.to_array(w)[:, ::-1]), w.name))
 
 
 def build_graph(model, opset: int = DEFAULT_OPSET, nhwc_uint8: bool = True, color: str = "BGR"):
@@ -227,7 +302,9 @@ def build_graph(model, opset: int = DEFAULT_OPSET, nhwc_uint8: bool = True, colo
     if not nhwc_uint8 and color != "RGB":
         raise TraceNetError("the NCHW-float input is normalised RGB; BGR needs --nhwc-uint8")
     net = fold_pads(clean(export_network(model, opset)))
-    nodes, inits, inp = _input_stage(model.cfg, nhwc_uint8, color, int(opset))
+    if nhwc_uint8 and color == "BGR":
+        reverse_first_conv_channels(net)
+    nodes, inits, inp = _input_stage(model, nhwc_uint8, color, int(opset))
     g = net.graph
     graph = helper.make_graph(nodes + list(g.node), "tracenet", [inp], list(g.output),
                               inits + list(g.initializer))

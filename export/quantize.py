@@ -4,7 +4,12 @@ ONNX Runtime's quantize_static, QDQ format, u8s8 (activations QUInt8 asymmetric,
 symmetric per output channel): the combination ONNX Runtime's x86 kernels (VNNI) run fastest;
 s8s8 was measured slower (issue 5).  The input stage of the graph (uint8 frame -> normalised
 float, top pad; export/graph.py) stays in float: it is cheap, and quantising it would round the
-normalised pixels twice.  The first convolution's input is quantised where the stage ends.
+normalised pixels twice.  The first FLOAT_CONVS convolutions stay in float too: on
+EfficientNet-Lite that is the stem and the first MBConv block (3 -> 32 -> 32 dw -> 16 channels at
+stride 2), where ONNX Runtime's int8 kernels are at their weakest (a 3-channel input, a
+depthwise conv over the largest map) and its fp32 NCHWc kernels fuse conv + ReLU6: the whole
+int8 file ran 7-8 % faster that way on the demo model (bench/bench_inference.py, docs).  The
+first QuantizeLinear sits after them.
 
 Calibration frames are read from the drives (runtime.drivelog.read_drive), spread evenly over
 all their frames and resized to the declared input size exactly as `tracenet evaluate` feeds
@@ -25,7 +30,11 @@ import numpy as np
 from runtime.errors import TraceNetError
 
 from .graph import STAGE_PREFIX
+
 from .verify import feed, session
+
+
+FLOAT_CONVS = 3  # stem + first block on Lite0 / MobileNetV2; measured, see the module note
 
 
 class QuantizationRefused(TraceNetError):
@@ -79,20 +88,25 @@ def _quiet_root_logger():
         root.setLevel(level)
 
 
-def quantize(fp32_path, int8_path, layout, frames) -> dict:
+def quantize(fp32_path, int8_path, layout, frames, float_convs: int = FLOAT_CONVS) -> dict:
     """Write the u8s8 QDQ model of fp32_path to int8_path; returns what was done (provenance)."""
     import onnx
     from onnxruntime.quantization import CalibrationMethod, QuantFormat, QuantType, quantize_static
 
     model = onnx.load(str(fp32_path))
-    stage = [n.name for n in model.graph.node if n.name.startswith(STAGE_PREFIX)]
+    nodes = list(model.graph.node)  # topologically sorted (ONNX requires it)
+    convs = [i for i, n in enumerate(nodes) if n.op_type == "Conv"]
+    # the input stage and everything up to the FLOAT_CONVS-th convolution, activations included
+    # (a quantised Clip between two float convs would add a Quantize / Dequantize pair)
+    head = [n.name for n in nodes[:convs[min(float_convs, len(convs)) - 1] + 1]] if float_convs else \
+        [n.name for n in nodes if n.name.startswith(STAGE_PREFIX)]
     with _quiet_root_logger():
         quantize_static(str(fp32_path), str(int8_path), _reader(model.graph.input[0].name, layout, frames),
                         quant_format=QuantFormat.QDQ, activation_type=QuantType.QUInt8,
-                        weight_type=QuantType.QInt8, per_channel=True, nodes_to_exclude=stage,
+                        weight_type=QuantType.QInt8, per_channel=True, nodes_to_exclude=head,
                         calibrate_method=CalibrationMethod.MinMax)
     return {"scheme": "QDQ u8s8 (activations QUInt8, weights QInt8 per channel)", "calibration": "MinMax",
-            "calibration_frames": len(frames), "float_nodes": "input stage"}
+            "calibration_frames": len(frames), "float_nodes": f"input stage and the first {float_convs} convolutions ({len(head)} nodes)"}
 
 
 def direction_accuracy(path, drive_paths, threads: int = 1) -> dict:

@@ -61,9 +61,9 @@ def tiny_checkpoint(path, seed=0, **overrides):
 def freeze_pad(model: onnx.ModelProto, rows: int = 6) -> onnx.ModelProto:
     """The defect: the top pad of the tracing height (6 rows at H = 314) for every height."""
     model = onnx.ModelProto.FromString(model.SerializeToString())
-    pad = next(n for n in model.graph.node if n.op_type == "Pad" and n.output[0] == export_graph.PADDED)
-    model.graph.initializer.append(numpy_helper.from_array(np.array([0, 0, rows, 0, 0, 0, 0, 0], np.int64), "frozen"))
-    pad.input[1] = "frozen"
+    top = next(n for n in model.graph.node if n.name == export_graph.STAGE_PREFIX + "top_shape")
+    model.graph.initializer.append(numpy_helper.from_array(np.array([rows], np.int64), "frozen"))
+    top.input[1] = "frozen"  # (batch, channels) + rows + (width)
     return model
 
 
@@ -247,7 +247,7 @@ def test_static_pads_fold_into_the_convs_and_stay_exact(tmp_path):
     net = load_checkpoint(ckpt)[0]
     model = export_graph.build_graph(net)
     pads = [n.name for n in model.graph.node if n.op_type == "Pad"]
-    assert pads == [export_graph.STAGE_PREFIX + "pad_top"]
+    assert pads == []  # the input stage's top rows are a Concat (they hold the adapter's shift, not 0)
     asym = [list(a.ints) for n in model.graph.node if n.op_type == "Conv" for a in n.attribute if a.name == "pads"]
     assert [0, 0, 2, 2] in asym and [1, 1, 3, 3] in asym  # (k//2 - 1, k//2 + 1) for k = 3 and 5
     lay = net.layout((314, 628))

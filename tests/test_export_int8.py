@@ -13,7 +13,8 @@ import pytest
 import torch
 
 from export.onnx_export import export_checkpoint
-from export.quantize import QuantizationRefused, gate
+from export.graph import STAGE_PREFIX
+from export.quantize import FLOAT_CONVS, QuantizationRefused, gate
 from export.verify import probe_frame
 from runtime.errors import TraceNetError
 from runtime.inference import ModelSession
@@ -44,8 +45,15 @@ def test_int8_file_is_qdq_with_the_input_stage_in_float(setup):
     model = onnx.load(str(out))
     ops = Counter(n.op_type for n in model.graph.node)
     assert ops["QuantizeLinear"] > 10 and ops["DequantizeLinear"] > ops["QuantizeLinear"]
-    first_q = next(n for n in model.graph.node if n.op_type == "QuantizeLinear" and not n.input[0].startswith("net."))
-    assert first_q.input[0] == "padded"  # quantisation starts where the uint8 -> float stage ends
+    # the input stage and the first FLOAT_CONVS convolutions stay float (fp32 kernels are faster
+    # there): their weights are float initializers, every later convolution's are dequantised int8
+    producer = {o: n for n in model.graph.node for o in n.output}
+    convs = [n for n in model.graph.node if n.op_type == "Conv"]
+    weight_from = [producer[c.input[1]].op_type if c.input[1] in producer else "float" for c in convs]
+    assert weight_from[:FLOAT_CONVS] == ["float"] * FLOAT_CONVS
+    assert set(weight_from[FLOAT_CONVS:]) == {"DequantizeLinear"}
+    assert not any(producer[i].op_type == "DequantizeLinear" for n in model.graph.node
+                   if n.name.startswith(STAGE_PREFIX) for i in n.input if i in producer)
     weights = {t.name: t for t in model.graph.initializer}
     conv_w = [weights[n.input[0]] for n in model.graph.node
               if n.op_type == "DequantizeLinear" and n.input[0] in weights and weights[n.input[0]].dims]

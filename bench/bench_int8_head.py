@@ -1,0 +1,75 @@
+"""What leaving the first convolutions in float buys the robot's int8 file: the demo's net
+(EfficientNet-Lite0, 10 blocks, per-frame photometric normalisation) quantised with every
+convolution in int8 (the baseline, same run) and with the first export.quantize.FLOAT_CONVS in
+float (what `tracenet export --int8` writes), timed alternating in one process on one pinned core.
+
+    .venv/bin/python bench/bench_int8_head.py [--repeats 60] [--rounds 3]
+
+Random weights (speed only), calibrated on 8 synthetic frames, as in bench_inference.py.
+Why it pays: the stem's 3-channel input and the first depthwise conv over the largest map are
+where ONNX Runtime's int8 kernels are slowest, and its fp32 NCHWc kernels fuse conv + ReLU6.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import bench_inference as bi  # noqa: E402  (the same machine line, random net, A/B child and percentiles)
+
+NET = bi.ROBOT
+
+
+def build(folder: Path) -> dict:
+    """{float_convs: int8 path} for 0 and FLOAT_CONVS."""
+    import dataclasses
+
+    import onnx
+
+    from export import graph, metadata, quantize
+    from export.verify import probe_frame
+
+    net = bi._random_net(*NET)
+    lay = net.layout((bi.H, bi.W), {"weights": "random (benchmark)"})
+    lay = dataclasses.replace(lay, input=dataclasses.replace(lay.input, layout="NHWC-uint8", color="BGR"))
+    model = graph.build_graph(net)
+    metadata.set_metadata(model, metadata.metadata_props(lay, metadata.grid_note(net, (bi.H, bi.W))))
+    fp32 = folder / "fp32.onnx"
+    onnx.save(model, str(fp32))
+    frames = [probe_frame((bi.H, bi.W), seed=i) for i in range(8)]
+    files = {}
+    for k in (0, quantize.FLOAT_CONVS):
+        files[k] = folder / f"int8-float{k}.onnx"
+        quantize.quantize(fp32, files[k], lay, frames, float_convs=k)
+    return files
+
+
+def main(argv=None) -> int:
+    from export.quantize import FLOAT_CONVS
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=60, help="frames per file and process")
+    ap.add_argument("--rounds", type=int, default=3, help="processes")
+    args = ap.parse_args(argv)
+    folder = Path(tempfile.mkdtemp(prefix="bench-int8-head-"))
+    files = build(folder)
+    all_int8, head_float, loads = bi.ab(files[0], files[FLOAT_CONVS], args.repeats, args.rounds)
+    for p in folder.iterdir():
+        p.unlink()
+    folder.rmdir()
+    a, b = bi.percentile(all_int8, 50), bi.percentile(head_float, 50)
+    cmd = "python bench/bench_int8_head.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    print(f"Machine: {bi.cpu_line()}; load average {min(loads):.1f}..{max(loads):.1f}. {time.strftime('%Y-%m-%d')}.\n"
+          f"Command: `{cmd.strip()}`\n\n"
+          f"| file ({NET[0]}) | all convolutions int8 (baseline): CPU ms median / p90 "
+          f"| first {FLOAT_CONVS} in float: CPU ms median / p90 | difference | frames each |\n|---|---|---|---|---|\n"
+          f"| int8 | {a:.1f} / {bi.percentile(all_int8, 90):.1f} | {b:.1f} / {bi.percentile(head_float, 90):.1f} | "
+          f"{b - a:+.1f} ({100 * (b - a) / a:+.0f} %) | {len(all_int8)} |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
