@@ -119,3 +119,20 @@ def test_cli_refusal_is_one_line_and_writes_nothing(setup, tmp_path):
     assert proc.stderr.startswith("error: int8 refused") and proc.stderr.count("\n") == 1, proc.stderr
     assert "direction accuracy" in proc.stdout  # the numbers were reported before the refusal
     assert out.read_bytes() == b"the previous model" and len(list(tmp_path.iterdir())) == 1
+
+
+def test_float_convs_zero_quantises_every_convolution(setup, tmp_path):
+    _, ckpt, drive, _, _ = setup
+    from export import quantize
+
+    fp32 = tmp_path / "fp32.onnx"
+    export_checkpoint(ckpt, fp32, (314, 628), log=lambda line: None)
+    lay = parse_layout({p.key: p.value for p in onnx.load(str(fp32)).metadata_props})
+    frames = [probe_frame((314, 628), seed=i) for i in range(2)]
+    for k, floats in ((0, 0), (FLOAT_CONVS, FLOAT_CONVS)):
+        out = tmp_path / f"int8-{k}.onnx"
+        info = quantize.quantize(fp32, out, lay, frames, float_convs=k)
+        model = onnx.load(str(out))
+        producer = {o: n for n in model.graph.node for o in n.output}
+        convs = [n for n in model.graph.node if n.op_type == "Conv"]
+        assert sum(c.input[1] not in producer for c in convs) == floats, info
