@@ -237,6 +237,26 @@ def test_oracle_targets_fill_unknowns_from_truth_and_follow_the_mirror():
     assert list(v.targets["ml"]) == [-1.0, -1.0, 0.0]  # invisible: unknown; the assigned class keeps -1
 
 
+def test_extra_labels_are_located_positives_and_negatives_and_the_rest_stays_unknown():
+    from train.dataset import extra_targets
+    from train.views import View, targets_for
+
+    straight = PartialLabel(CLASSES.index("straight"), 300.0, 140.0, 15.0)
+    left = PartialLabel(CLASSES.index("left"), 120.0, 160.0, 9.0)       # another drive's branch here
+    s = View("S", 188, 90, 224, targets_for("S", straight))            # x 188..412: left's zone cut by the edge
+    extra_targets(s, [left])
+    assert list(s.targets["ml"]) == [1.0, 0.0, 0.0]
+    p = View("P", 20, 90, 224, targets_for("P", straight))             # x 20..244: holds left's zone
+    extra_targets(p, [left])
+    assert list(p.targets["ml"]) == [1.0, 1.0, 0.0]                   # right: no drive went there, unknown
+    n = View("N", 404, 90, 224, targets_for("N", straight))            # x 404..628: avoids both zones
+    extra_targets(n, [left])
+    assert list(n.targets["ml"]) == [-1.0, -1.0, 0.0]
+    # mirrored with the frame: the extra becomes a right branch at W - 1 - u
+    m = mirror_label(left, 628)
+    assert (CLASSES[m.cls], m.u) == ("right", 507.0)
+
+
 def test_zone_mask_names_the_assigned_class_even_with_other_positives():
     """An oracle view of a left frame may also carry straight = +1; the outside-zone negative is
     still for left (the class whose safe zone the mask was cut around)."""

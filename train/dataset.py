@@ -26,6 +26,7 @@ class Example:
     drive: int          # index into FrameStore.drives
     frame: int          # index into that drive's images.txt
     label: PartialLabel
+    extras: tuple = ()  # PartialLabel of directions other drives took here (train/labels/crossdrive.py)
 
 
 class FrameStore:
@@ -51,9 +52,32 @@ def examples_from_labels(index_path):
     for d, (drive_path, rows) in enumerate(read_labels(index_path)):
         paths.append(Path(drive_path))
         for r in rows:
+            extras = tuple(PartialLabel.from_direction(e["direction"], e["u"], e["v"], e["distance_m"])
+                           for e in r.get("extra", []))
             examples.append(Example(d, int(r["frame"]), PartialLabel.from_direction(
-                r["direction"], r["u"], r["v"], r["distance_m"])))
+                r["direction"], r["u"], r["v"], r["distance_m"]), extras))
     return paths, examples
+
+
+def zone_target(view_box, u: float, v: float, zone_hw=(90, 160)) -> float:
+    """A located class's multi-label target in a view: +1 when its safe zone around (u, v) lies
+    inside the view (a positive view of it), -1 when the zone is disjoint from the view (a
+    negative view of it), 0 (unknown) when the view cuts the zone."""
+    x0, y0, x1, y1 = view_box
+    zh, zw = zone_hw
+    zx0, zy0, zx1, zy1 = u - zw / 2, v - zh / 2, u + zw / 2, v + zh / 2
+    if zx0 >= x0 and zx1 <= x1 and zy0 >= y0 and zy1 <= y1:
+        return 1.0
+    if zx1 <= x0 or zx0 >= x1 or zy1 <= y0 or zy0 >= y1:
+        return -1.0
+    return 0.0
+
+
+def extra_targets(view, extras, zone_hw=(90, 160)) -> None:
+    """Set the view's multi-label entries of the extra (located) classes in place; every other
+    class keeps the view's own target (the assigned class) or stays unknown."""
+    for e in extras:
+        view.targets["ml"][e.cls] = zone_target(view.box, e.u, e.v, zone_hw)
 
 
 def oracle_targets(view, truth_row: dict, assigned: int, mirror_width=None, zone_hw=(90, 160)) -> None:
@@ -64,8 +88,6 @@ def oracle_targets(view, truth_row: dict, assigned: int, mirror_width=None, zone
     zone is disjoint from the view -> -1 (as a negative view); otherwise (or invisible) unknown.
     mirror_width: the frame was mirrored (left <-> right, u -> W - 1 - u)."""
     ml = view.targets["ml"]
-    x0, y0, x1, y1 = view.box
-    zh, zw = zone_hw
     present = {}
     for a in truth_row.get("affordances", []):
         name = a["direction"]
@@ -81,18 +103,10 @@ def oracle_targets(view, truth_row: dict, assigned: int, mirror_width=None, zone
             continue
         if k not in present:
             ml[k] = -1.0
-            continue
-        if present[k] is None:
+        elif present[k] is None:
             ml[k] = 0.0
-            continue
-        u, v = present[k]
-        zx0, zy0, zx1, zy1 = u - zw / 2, v - zh / 2, u + zw / 2, v + zh / 2
-        if zx0 >= x0 and zx1 <= x1 and zy0 >= y0 and zy1 <= y1:
-            ml[k] = 1.0
-        elif zx1 <= x0 or zx0 >= x1 or zy1 <= y0 or zy0 >= y1:
-            ml[k] = -1.0
         else:
-            ml[k] = 0.0
+            ml[k] = zone_target(view.box, *present[k], zone_hw)
 
 
 def to_tensor(views_bgr, mean, std) -> torch.Tensor:
@@ -155,15 +169,18 @@ class ViewSampler:
         crops, views, outside, stats = [], [], [], []
         while len(views) < n:
             ex = self._draw_example(rng)
-            img, label = self.store.image(ex.drive, ex.frame), ex.label
+            img, label, extras = self.store.image(ex.drive, ex.frame), ex.label, ex.extras
             mirrored = self.mirror and rng.random() < 0.5
             if mirrored:
-                img, label = mirror_image(img), mirror_label(label, img.shape[1])
+                w = img.shape[1]
+                img, label, extras = mirror_image(img), mirror_label(label, w), [mirror_label(e, w) for e in extras]
             kind = self.kinds[rng.integers(len(self.kinds))]
             got = sample_views(img.shape[:2], label, rng, kinds=(kind,), size=self.size, zone_hw=self.zone_hw)
             if not got:  # a negative view that does not fit this frame
                 continue
             view = got[0]
+            if extras:
+                extra_targets(view, extras, self.zone_hw)
             if self.oracle:
                 row = self.store.drives[ex.drive].truth[ex.frame]
                 oracle_targets(view, row, label.cls, img.shape[1] if mirrored else None, self.zone_hw)

@@ -31,6 +31,11 @@ def add_arguments(p):
     p.add_argument("--path", choices=("consensus", "own"), default="consensus",
                    help="project the drive's future path as driven (own) or moved across onto the drives' "
                         "mean line (consensus, default)")
+    p.add_argument("--no-cross-drive", action="store_true",
+                   help="do not add the directions other drives took at the same place as extra labels "
+                        "(train/labels/crossdrive.py)")
+    p.add_argument("--cross-drive-radius", type=float, default=1.5, metavar="M",
+                   help="same place for the cross-drive extras: frames within this many metres (default 1.5)")
     p.add_argument("--overlays", type=int, default=6, help="overlay frames to draw (default 6; 0: none)")
     p.add_argument("--no-figures", action="store_true", help="skip the top view and the overlays")
     p.add_argument("--quiet", action="store_true", help="print only warnings and the summary")
@@ -41,6 +46,7 @@ def run(args) -> int:
 
     from train.labels.features import FeatureParams
     from train.labels.hdphmm import HMMConfig
+    from train.labels.crossdrive import CrossDriveParams
     from train.labels.pipeline import LabelParams, label_drives
 
     if args.max_distance <= 0:
@@ -52,12 +58,15 @@ def run(args) -> int:
     burn = args.sweeps // 2 if args.burn_in is None else args.burn_in
     if not 0 <= burn < args.sweeps:
         raise ValueError(f"--burn-in must be in [0, --sweeps), got {burn}")
+    if args.cross_drive_radius <= 0:
+        raise ValueError(f"--cross-drive-radius must be positive, got {args.cross_drive_radius}")
     params = LabelParams(
         max_distance=args.max_distance,
         features=replace(FeatureParams(), feature=args.feature, window_m=args.window),
         hmm=replace(HMMConfig(), L=args.states, sweeps=args.sweeps, burn_in=burn, kappa=args.kappa,
                     alpha=args.alpha, gamma=args.gamma, resample_concentrations=args.resample_concentrations),
-        straight_below=args.straight_below, min_turn_deg=args.min_turn_deg, path=args.path, seed=args.seed)
+        straight_below=args.straight_below, min_turn_deg=args.min_turn_deg, path=args.path, seed=args.seed,
+        cross_drive=CrossDriveParams(enabled=not args.no_cross_drive, radius_m=args.cross_drive_radius))
 
     def log(msg):
         if not args.quiet or msg.startswith("warning"):

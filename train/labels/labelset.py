@@ -17,6 +17,7 @@ from .actions import CLASSES
 
 INDEX_NAME = "labels-index.json"
 LABEL_KEYS = ("frame", "t", "image", "direction", "u", "v", "distance_m", "state")
+EXTRA_KEYS = ("direction", "u", "v", "distance_m", "from", "match_m")  # "extra": optional list of these
 DRIVE_KEYS = ("name", "drive", "labels", "frames", "labelled")
 
 
@@ -57,7 +58,10 @@ def write_labels(out_dir, version: str, params: dict, seed: int, drives):
             missing = [k for k in LABEL_KEYS if k not in lab]
             if missing:
                 raise ValueError(f"label for frame {lab.get('frame')} lacks {', '.join(missing)}")
-            lines.append(json.dumps({k: lab[k] for k in LABEL_KEYS}))
+            row = {k: lab[k] for k in LABEL_KEYS}
+            if lab.get("extra"):  # directions other drives took here (train/labels/crossdrive.py)
+                row["extra"] = [{k: e[k] for k in EXTRA_KEYS if k in e} for e in lab["extra"]]
+            lines.append(json.dumps(row))
         atomic_write_text(out_dir / rel, "".join(x + "\n" for x in lines))
         entries.append({"name": name, "drive": str(Path(d["drive"]).resolve()), "labels": rel,
                         "frames": int(d["frames"]), "labelled": len(d["labels"])})
@@ -102,6 +106,16 @@ def _check_label(lab, path, n):
             raise LabelFileError(path, f"'{key}' must be a finite number", n)
     if not isinstance(lab["frame"], int) or lab["frame"] < 0:
         raise LabelFileError(path, "'frame' must be a non-negative integer", n)
+    extra = lab.get("extra", [])
+    if not isinstance(extra, list):
+        raise LabelFileError(path, "'extra' must be a list", n)
+    for j, e in enumerate(extra):
+        if not isinstance(e, dict) or e.get("direction") not in CLASSES or e["direction"] == lab["direction"]:
+            raise LabelFileError(path, f"extra[{j}]: 'direction' must be one of {', '.join(CLASSES)} "
+                                       "other than the label's own", n)
+        for key in ("u", "v", "distance_m"):
+            if not isinstance(e.get(key), (int, float)) or not math.isfinite(e[key]):
+                raise LabelFileError(path, f"extra[{j}]: '{key}' must be a finite number", n)
 
 
 def read_drive_labels(path):

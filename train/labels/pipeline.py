@@ -17,6 +17,7 @@ from runtime.errors import TraceNetError
 
 from . import hdphmm
 from .actions import CLASSES, DEFAULT_STRAIGHT_BELOW, classify_states, describe
+from .crossdrive import CrossDriveParams, complete_across_drives
 from .features import FeatureParams, drive_tracks
 from .partial import TrackLabels, label_drive
 from .sync import SyncParams, consensus_path, synchronise
@@ -35,6 +36,7 @@ class LabelParams:
     stage_ratio: float = 0.5  # turn-in/out stages weaker than this x the turn's state are straight
     path: str = "consensus"  # "consensus": the own future path moved onto the drives' mean line; "own": as driven
     min_turn_deg: float = 25.0  # turning runs that turn the heading less are straight (clean_turns)
+    cross_drive: CrossDriveParams = field(default_factory=CrossDriveParams)  # extras from other drives
     seed: int = 0
 
     def straight_threshold(self) -> float:
@@ -160,7 +162,7 @@ def label_drives(drive_paths, out_dir, params: LabelParams = LabelParams(), log=
 
     from . import figures as figs
     from .labelset import write_labels
-    from .quality import compare, format_summary, summarise
+    from .quality import compare, extras_quality, format_summary, summarise, summarise_extras
 
     if not drive_paths:
         raise TraceNetError("no drive logs given")
@@ -195,9 +197,10 @@ def label_drives(drive_paths, out_dir, params: LabelParams = LabelParams(), log=
     for tr, tl in zip(tracks, tls):
         by_drive.setdefault(tr.drive, []).append(tl)
 
-    results, reasons_all, quality_rows = [], Counter(), []
+    results, reasons_all, quality_rows, poses = [], Counter(), [], []
     for i, d in enumerate(drives):
         p, q, valid = d.frame_poses()
+        poses.append((p, q, valid))
         labels, reasons = label_drive(by_drive.get(i, []), d.camera, d.frame_times, p, q, valid, params.max_distance)
         for lab in labels:
             lab["image"] = d.frame_paths[lab["frame"]]
@@ -210,6 +213,18 @@ def label_drives(drive_paths, out_dir, params: LabelParams = LabelParams(), log=
                         "reasons": dict(reasons)})
         if d.truth is not None:
             quality_rows.extend(compare(labels, d.truth, len(d)))
+    n_extra = complete_across_drives(drives, poses, results, by_drive, params.max_distance, params.cross_drive)
+    extras_summary = None
+    if params.cross_drive.enabled and len(drives) > 1:
+        _say(log, f"cross-drive: {n_extra} extra directions on "
+                  f"{sum(1 for r in results for lab in r['labels'] if lab.get('extra'))} frames "
+                  "(where another drive took another branch at the same place)")
+        parts = [extras_quality(r["labels"], d.truth) for r, d in zip(results, drives) if d.truth is not None]
+        if parts and n_extra:
+            extras_summary = summarise_extras(parts)
+            _say(log, f"  extras vs truth: {100 * extras_summary['in_truth']:.1f}% name a direction truth has there; "
+                      f"centre median {extras_summary['px_median']:.1f} px, "
+                      f"{100 * extras_summary['within_cell']:.1f}% within 16 px")
 
     index_path = write_labels(out_dir, __version__, params.to_dict(), params.seed, results)
     _say(log, f"wrote {index_path}")
@@ -230,6 +245,8 @@ def label_drives(drive_paths, out_dir, params: LabelParams = LabelParams(), log=
     if quality_rows:
         summary = summarise(quality_rows)
         report["quality"] = summary
+        if extras_summary is not None:
+            report["quality"]["extras"] = extras_summary
         for line in format_summary(summary):
             _say(log, line)
     atomic_write_text(out_dir / "labels-report.json", json.dumps(report, indent=1, default=float) + "\n")

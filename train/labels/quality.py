@@ -101,3 +101,26 @@ def format_summary(s) -> list:
     lines.append("  truth action -> label: " + "; ".join(
         f"{act}: " + " ".join(f"{d}={conf[act][d]}" for d in CLASSES) for act in CLASSES))
     return lines
+
+
+def extras_quality(labels, truth) -> dict:
+    """How good the cross-drive extras (train/labels/crossdrive.py) of one drive are against its
+    truth: per extra, is its direction among truth's affordances of that frame (precision), and
+    how far its centre is from truth's entry (pixels).  Returns lists to pool across drives."""
+    present, px = [], []
+    for lab in labels:
+        tr = truth[lab["frame"]]
+        for e in lab.get("extra", []):
+            entry = next((a for a in tr.get("affordances", []) if a.get("direction") == e["direction"]), None)
+            present.append(entry is not None)
+            if entry is not None and entry.get("visible", True) and "u" in entry:
+                px.append(float(np.hypot(e["u"] - entry["u"], e["v"] - entry["v"])))
+    return {"present": present, "px": px}
+
+
+def summarise_extras(parts) -> dict:
+    present = [x for p in parts for x in p["present"]]
+    px = np.array([x for p in parts for x in p["px"]])
+    return {"extras": len(present), "in_truth": float(np.mean(present)) if present else float("nan"),
+            "px_median": float(np.median(px)) if len(px) else float("nan"),
+            "within_cell": float(np.mean(px <= CELL_PX)) if len(px) else float("nan")}

@@ -1,0 +1,97 @@
+"""Labels completed across drives (train/labels/crossdrive.py): a branch another drive took at the
+same place, projected into this drive's frames."""
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from runtime.camera import yaw_to_quat
+from train.labels import scripted as S
+from train.labels.crossdrive import CrossDriveParams, complete_across_drives
+from train.labels.partial import TrackLabels, label_drive, label_one
+from train.labels.labelset import LabelFileError, read_drive_labels, write_labels
+
+CAM = S.small_camera()
+MAX_D = 15.0
+
+
+def drive(name, segments, start=(0.0, 0.0), heading=0.0, step=0.25):
+    """A drive whose frames sit on its own track samples: (drive stand-in, poses, track)."""
+    route = S.build_route(segments, start=start, heading=heading)
+    idx = np.arange(0, len(route.xy), int(round(step / route.step)))
+    p = np.concatenate([route.xy[idx], np.zeros((len(idx), 1))], axis=1)
+    t = np.arange(len(idx)) * step / 1.5
+    track = TrackLabels(t, p, route.cls[idx].astype(int), route.cls[idx].astype(int))
+    q = yaw_to_quat(route.heading[idx])
+    return SimpleNamespace(name=name, camera=CAM, frame_times=t), (p, q, np.ones(len(t), bool)), track
+
+
+def complete(*drives, params=CrossDriveParams()):
+    logs, poses, tracks = zip(*drives)
+    results = [{"labels": label_drive([tr], CAM, d.frame_times, *pq, MAX_D)[0]} for d, pq, tr in drives]
+    n = complete_across_drives(list(logs), list(poses), results, {i: [tr] for i, tr in enumerate(tracks)},
+                               MAX_D, params)
+    return n, [r["labels"] for r in results]
+
+
+STRAIGHT = (("straight", 45.0),)
+LEFT_AT_8 = (("straight", 8.0), ("left", 6.0, 90.0), ("straight", 30.0))
+
+
+def test_a_branch_another_drive_took_becomes_an_extra_located_where_it_is():
+    a, b = drive("a", STRAIGHT), drive("b", LEFT_AT_8)
+    n, (la, lb) = complete(a, b)
+    first = la[0]
+    assert first["direction"] == "straight" and [e["direction"] for e in first["extra"]] == ["left"]
+    e = first["extra"][0]
+    # exactly b's own future projected into a's camera at a's pose
+    want, _, _ = label_one(b[2], CAM, b[0].frame_times[0], a[1][0][0], a[1][1][0], MAX_D)
+    assert (e["u"], e["v"], e["distance_m"]) == pytest.approx((want["u"], want["v"], want["distance_m"]))
+    assert e["u"] < CAM.K[0, 2] and e["from"] == "b" and e["match_m"] == pytest.approx(0.0)
+    # and b, before its turn, learns that straight goes on
+    assert [x["direction"] for x in lb[0]["extra"]] == ["straight"]
+    assert n == sum(len(lab.get("extra", [])) for lab in la + lb)
+
+
+def test_no_extra_where_the_drives_have_parted_or_agree_or_one_is_already_turning():
+    a, b = drive("a", STRAIGHT), drive("b", LEFT_AT_8)
+    _, (la, lb) = complete(a, b)
+    x_of = {lab["frame"]: a[1][0][lab["frame"], 0] for lab in la}
+    past = [lab for lab in la if x_of[lab["frame"]] > 12.0]  # b left a's road at x = 8 (+ the arc's start)
+    assert past and not any(lab.get("extra") for lab in past)
+    on_turn = [lab for lab in lb if lab["distance_m"] == 0.0]
+    assert on_turn and not any(lab.get("extra") for lab in on_turn)
+    n, _ = complete(a, drive("a2", STRAIGHT, start=(0.0, 0.3)))  # same road, same action: nothing new
+    assert n == 0
+
+
+def test_drives_another_way_never_lend_their_branches():
+    # c crosses a's road northwards at x = 10 and turns right there: at the crossing it is where a
+    # is, its turn would even project into a's image, but it is heading 90 degrees off
+    a = drive("a", STRAIGHT)
+    c = drive("c", (("straight", 20.0), ("right", 6.0, 90.0), ("straight", 10.0)), start=(10.0, -20.0),
+              heading=np.pi / 2)
+    n, (la, _) = complete(a, c)
+    assert n == 0
+    n, (la, _) = complete(a, c, params=CrossDriveParams(heading_deg=180.0))  # the heading test is what stops it
+    assert n > 0 and any(e["from"] == "c" for lab in la for e in lab.get("extra", []))
+    # and drives on a's road the other way: e turns left at x = 8 heading west
+    e = drive("e", (("straight", 12.0), ("left", 6.0, 90.0), ("straight", 20.0)), start=(20.0, 0.0), heading=np.pi)
+    assert complete(a, e)[0] == 0
+    assert complete(a, drive("b", LEFT_AT_8), params=CrossDriveParams(enabled=False))[0] == 0
+
+
+def test_extras_go_through_the_label_files_and_are_checked(tmp_path):
+    a, b = drive("a", STRAIGHT), drive("b", LEFT_AT_8)
+    _, (la, _) = complete(a, b)
+    for lab in la:
+        lab["image"] = f"images/{lab['frame']:06d}.png"
+    index = write_labels(tmp_path, "test", {}, 0, [{"name": "a", "drive": tmp_path, "frames": len(a[0].frame_times),
+                                                     "labels": la}])
+    rows = read_drive_labels(index.parent / "a" / "labels.jsonl")
+    assert rows[0]["extra"][0]["direction"] == "left" and "extra" not in rows[-1]
+    bad = (index.parent / "a" / "labels.jsonl").read_text().replace('"extra": [{"direction": "left"',
+                                                                    '"extra": [{"direction": "straight"', 1)
+    (tmp_path / "bad.jsonl").write_text(bad)
+    with pytest.raises(LabelFileError, match=r"bad.jsonl:1: extra\[0\]: 'direction'"):
+        read_drive_labels(tmp_path / "bad.jsonl")

@@ -1,0 +1,102 @@
+"""Labels completed across drives: where drives part ways, each frame learns the others' branches.
+
+A frame's own trajectory labels one direction (paper 3.1.2).  Where another drive passed the
+same place with the same heading and did something else there (turned left where this one went
+straight), that is a second drivable direction at this place, and its location is known: the
+other drive's future path, projected into *this* frame's camera exactly as `partial.label_one`
+projects the frame's own (its turn's centroid, or its point at max_distance for straight).
+
+For every labelled frame f of drive A and every other drive B:
+  * B's frames within `radius_m` of f's position whose heading is within `heading_deg` of f's
+    (drives in opposite directions never match), the nearest one taken;
+  * if B's own label there names another direction than f's, `label_one` on B's track at that
+    time, with f's pose and camera, gives that direction's centre (u, v) and distance in f's
+    image; when it projects into the image it becomes an `extra` entry of f's label.
+One entry per direction (from the nearest match).  Nothing is inferred where no drive went:
+classes no drive demonstrated at a place stay unknown, as in the paper; this only moves labels
+between drives, with the geometry of the place.  Training uses extras as located positives
+(train/dataset.py: +1 in views that contain their safe zone, -1 in views disjoint from it).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from runtime.camera import quat_to_yaw
+
+from .partial import label_one
+
+
+@dataclass(frozen=True)
+class CrossDriveParams:
+    enabled: bool = True
+    radius_m: float = 1.5       # same place: a lateral offset between drives on one road is ~0.1-0.5 m
+    heading_deg: float = 20.0   # same way (measured: 30 deg let turn starts match straight drives)
+
+
+def _frame_geometry(p, q, valid):
+    """(positions (F, 2), yaw (F,), valid mask) of a drive's frame poses."""
+    return np.asarray(p)[:, :2], quat_to_yaw(np.asarray(q)), np.asarray(valid, bool)
+
+
+def _track_at(tracks, t):
+    """The drive's TrackLabels covering time t, or None."""
+    for tr in tracks:
+        if tr.t[0] <= t <= tr.t[-1]:
+            return tr
+    return None
+
+
+def complete_across_drives(drives, poses, results, by_drive, max_distance: float,
+                           params: CrossDriveParams = CrossDriveParams()) -> int:
+    """Add `extra` entries to the label dicts in `results` (in place); returns how many.
+
+    drives: DriveLog per drive; poses: (p, q, valid) frame poses per drive; results: per drive
+    {"labels": [label dict with frame, direction, ...]}; by_drive: {drive index: [TrackLabels]}.
+    """
+    if not params.enabled or len(drives) < 2:
+        return 0
+    geo = [_frame_geometry(*pq) for pq in poses]
+    by_frame = [{lab["frame"]: lab for lab in r["labels"]} for r in results]
+    cos_max = np.cos(np.radians(params.heading_deg))
+    added = 0
+    for a, res in enumerate(results):
+        if not res["labels"]:
+            continue
+        frames = np.array([lab["frame"] for lab in res["labels"]])
+        pa, ya = geo[a][0][frames], geo[a][1][frames]                        # (Fa, 2), (Fa,)
+        best = [{} for _ in frames]                                           # direction -> (match m, entry)
+        for b in range(len(drives)):
+            if b == a or not by_frame[b]:
+                continue
+            pb, yb, vb = geo[b]
+            d = np.linalg.norm(pa[:, None, :] - pb[None, :, :], axis=2)      # (Fa, Fb) metres
+            same_way = np.cos(ya[:, None] - yb[None, :]) >= cos_max
+            d = np.where(same_way & vb[None, :] & (d <= params.radius_m), d, np.inf)
+            nearest = d.argmin(axis=1)
+            for i in np.flatnonzero(np.isfinite(d[np.arange(len(frames)), nearest])):
+                fb = int(nearest[i])
+                other = by_frame[b].get(fb)
+                own = res["labels"][i]
+                if other is None or other["direction"] == own["direction"] or own["distance_m"] <= 0.0:
+                    continue  # (a frame already on its turn has committed: nothing else is open there)
+                m = float(d[i, fb])
+                if other["direction"] in best[i] and best[i][other["direction"]][0] <= m:
+                    continue
+                track = _track_at(by_drive.get(b, []), drives[b].frame_times[fb])
+                if track is None:
+                    continue
+                f = int(frames[i])
+                p_f, q_f = poses[a][0][f], poses[a][1][f]
+                lab, _, _ = label_one(track, drives[a].camera, drives[b].frame_times[fb], p_f, q_f, max_distance)
+                if lab is None or lab["direction"] != other["direction"]:
+                    continue  # B's branch does not project into A's image (or B's label came from elsewhere)
+                best[i][lab["direction"]] = (m, {"direction": lab["direction"], "u": lab["u"], "v": lab["v"],
+                                                 "distance_m": lab["distance_m"], "from": drives[b].name,
+                                                 "match_m": round(m, 3)})
+        for i, found in enumerate(best):
+            if found:
+                res["labels"][i]["extra"] = [e for _, e in sorted(found.values(), key=lambda x: x[1]["direction"])]
+                added += len(found)
+    return added
