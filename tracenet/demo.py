@@ -29,20 +29,30 @@ class Stage:
     log: Path = field(default=None)
 
 
+ALT_ROUTES = 6  # measured: docs/benchmarks.md, "Labels completed across drives"
+
+
 def plan(out: Path, small: bool, seed: int = 0) -> list:
     campus, labels, traind = out / "campus", out / "labels", out / "train"
     n_demo = 3 if small else 5
     demos = [str(campus / f"demo_{i:02d}") for i in range(n_demo)]
     held_out = Path(demos[-1]).name
     test = str(campus / "test_00")
+    # the full run also records drives that leave the demo route's junctions by their other
+    # branches (labels completed across drives: docs/labels.md); the small smoke run does not
+    n_alt = 0 if small else ALT_ROUTES
+    alts = [str(campus / f"alt_{i:02d}") for i in range(n_alt)]
     sim = ["sim", "--out", str(campus), "--seed", str(seed), "--demo-drives", str(n_demo)]
     if small:
         sim.append("--small")
+    if n_alt:
+        sim += ["--alt-routes", str(n_alt)]
     epochs, steps = (4, 25) if small else (8, 50)
     model = out / "model.onnx"
     return [
-        Stage("campus", sim, [campus / "world.json", Path(test) / "truth.jsonl"]),
-        Stage("labels", ["label", *demos, "--out", str(labels), "--seed", str(seed)],
+        Stage("campus", sim, [campus / "world.json", Path(test) / "truth.jsonl",
+                              *[Path(a) / "truth.jsonl" for a in alts]]),
+        Stage("labels", ["label", *demos, *alts, "--out", str(labels), "--seed", str(seed)],
               [labels / "labels-index.json"]),
         Stage("train", ["train", str(labels), "--out", str(traind), "--hold-out", held_out, "--epochs",
                         str(epochs), "--steps", str(steps), "--seed", str(seed), "--quiet", "--lr", "5e-4",

@@ -170,8 +170,8 @@ def plan_test_route(graph: RoadGraph, rng, demo: list, small: bool) -> list:
 def plan_alternative_routes(graph: RoadGraph, rng, demo: list, test: list, n: int, small: bool) -> list:
     """n more demonstration routes through the demo route's junctions that take *other* branches
     there (approaching them the way the demo route does), and stay off the test route's own roads
-    so that the test route stays unfamiliar.  Each route favours junctions the earlier ones did
-    not already branch at.  [] for n = 0."""
+    so that the test route stays unfamiliar.  Each route favours (junction, exit) branches the
+    earlier ones did not already take, so a crossroads gets both of its other exits.  [] for n = 0."""
     from .routes import plan_route, route_length
 
     target = 50.0 if small else 230.0
@@ -188,11 +188,11 @@ def plan_alternative_routes(graph: RoadGraph, rng, demo: list, test: list, n: in
     for _ in range(n):
         def score(nodes):
             branch = branches(nodes)
-            new = len({b for _, b, _ in branch} - taken)
+            new = len(branch - taken)
             forbidden = sum(1 for p in zip(nodes, nodes[1:]) if frozenset(p) in test_only)
             return 15 * new + 4 * len(branch) - 60 * forbidden - abs(route_length(graph, nodes) - target) / 6
         nodes = plan_route(graph, rng, target, score, attempts=1500 if small else 4000)
-        taken |= {b for _, b, _ in branches(nodes)}
+        taken |= branches(nodes)
         routes.append(nodes)
     return routes
 
