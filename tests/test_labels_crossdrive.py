@@ -95,3 +95,16 @@ def test_extras_go_through_the_label_files_and_are_checked(tmp_path):
     (tmp_path / "bad.jsonl").write_text(bad)
     with pytest.raises(LabelFileError, match=r"bad.jsonl:1: extra\[0\]: 'direction'"):
         read_drive_labels(tmp_path / "bad.jsonl")
+
+
+def test_nearest_match_is_the_same_in_chunks():
+    from train.labels.crossdrive import _frame_geometry, _nearest_same_way
+
+    a, b = drive("a", STRAIGHT), drive("b", LEFT_AT_8)
+    pa, ya, _ = _frame_geometry(*a[1])
+    geo_b = _frame_geometry(*b[1])
+    whole = _nearest_same_way(pa, ya, geo_b, 1.5, np.cos(np.radians(20.0)), chunk=10 ** 6)
+    small = _nearest_same_way(pa, ya, geo_b, 1.5, np.cos(np.radians(20.0)), chunk=7)
+    assert np.isfinite(whole[1]).sum() > 10
+    assert np.array_equal(whole[1], small[1]) and np.array_equal(whole[0][np.isfinite(whole[1])],
+                                                                 small[0][np.isfinite(small[1])])

@@ -40,6 +40,23 @@ def _frame_geometry(p, q, valid):
     return np.asarray(p)[:, :2], quat_to_yaw(np.asarray(q)), np.asarray(valid, bool)
 
 
+def _nearest_same_way(pa, ya, geo_b, radius_m: float, cos_max: float, chunk: int = 512):
+    """For each of A's frames (positions pa (Fa, 2), yaw ya): index of B's nearest valid frame
+    within radius_m whose heading is within the window, and its distance (inf: none).  In
+    chunks of A's frames, so memory stays ~chunk x Fb (21 drives of 10,000 frames would
+    otherwise need 800 MB per pair)."""
+    pb, yb, vb = geo_b
+    nearest = np.zeros(len(pa), int)
+    dist = np.full(len(pa), np.inf)
+    for s in range(0, len(pa), chunk):
+        d = np.linalg.norm(pa[s:s + chunk, None, :] - pb[None, :, :], axis=2)   # (chunk, Fb) metres
+        same_way = np.cos(ya[s:s + chunk, None] - yb[None, :]) >= cos_max
+        d = np.where(same_way & vb[None, :] & (d <= radius_m), d, np.inf)
+        nearest[s:s + chunk] = d.argmin(axis=1)
+        dist[s:s + chunk] = d[np.arange(len(d)), nearest[s:s + chunk]]
+    return nearest, dist
+
+
 def _track_at(tracks, t):
     """The drive's TrackLabels covering time t, or None."""
     for tr in tracks:
@@ -70,18 +87,14 @@ def complete_across_drives(drives, poses, results, by_drive, max_distance: float
         for b in range(len(drives)):
             if b == a or not by_frame[b]:
                 continue
-            pb, yb, vb = geo[b]
-            d = np.linalg.norm(pa[:, None, :] - pb[None, :, :], axis=2)      # (Fa, Fb) metres
-            same_way = np.cos(ya[:, None] - yb[None, :]) >= cos_max
-            d = np.where(same_way & vb[None, :] & (d <= params.radius_m), d, np.inf)
-            nearest = d.argmin(axis=1)
-            for i in np.flatnonzero(np.isfinite(d[np.arange(len(frames)), nearest])):
+            nearest, dist = _nearest_same_way(pa, ya, geo[b], params.radius_m, cos_max)
+            for i in np.flatnonzero(np.isfinite(dist)):
                 fb = int(nearest[i])
                 other = by_frame[b].get(fb)
                 own = res["labels"][i]
                 if other is None or other["direction"] == own["direction"] or own["distance_m"] <= 0.0:
                     continue  # (a frame already on its turn has committed: nothing else is open there)
-                m = float(d[i, fb])
+                m = float(dist[i])
                 if other["direction"] in best[i] and best[i][other["direction"]][0] <= m:
                     continue
                 track = _track_at(by_drive.get(b, []), drives[b].frame_times[fb])
