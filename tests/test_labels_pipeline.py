@@ -131,5 +131,7 @@ def test_bad_arguments(drives, tmp_path, capsys):
     _, paths = drives
     rc, _, err = run(["label", paths[0], "--out", str(tmp_path / "o"), "--max-distance", "0"], capsys)
     assert rc == 1 and "--max-distance must be positive" in err
+    rc, _, err = run(["label", paths[0], "--out", str(tmp_path / "o"), "--cross-drive-radius", "-1"], capsys)
+    assert rc == 1 and "--cross-drive-radius must be positive" in err and len(err.strip().splitlines()) == 1
     rc, _, err = run(["label", str(tmp_path / "missing"), "--out", str(tmp_path / "o")], capsys)
     assert rc == 1 and "missing" in err
