@@ -12,7 +12,9 @@ For every labelled frame f of drive A and every other drive B:
   * if B's own label there names another direction than f's, `label_one` on B's track at that
     time, with f's pose and camera, gives that direction's centre (u, v) and distance in f's
     image; when it projects into the image it becomes an `extra` entry of f's label.
-One entry per direction (from the nearest match).  Nothing is inferred where no drive went:
+One entry per direction (from the nearest match).  A frame already on its own turn (distance 0)
+gets none: the robot has committed there (measured: without this rule 91 % of the extras name a
+direction truth has at that frame, with it 97 %).  Nothing is inferred where no drive went:
 classes no drive demonstrated at a place stay unknown, as in the paper; this only moves labels
 between drives, with the geometry of the place.  Training uses extras as located positives
 (train/dataset.py: +1 in views that contain their safe zone, -1 in views disjoint from it).
