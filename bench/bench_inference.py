@@ -140,14 +140,25 @@ def _random_net(backbone, width):
 
 
 # --- the parent: build the files, run the children, write the table --------------------------
-def build_files(folder: Path, variants, int8_for) -> dict:
-    """{(backbone, width, precision, layout): path}, plus GMAC per (backbone, width)."""
+def write_fp32(net, path: Path, layout: str = "NHWC-uint8", color: str = "BGR"):
+    """Export a (random-weight) net as `tracenet export` would, to path; returns its layout."""
     import dataclasses
 
     import onnx
-    import torch
 
-    from export import graph, metadata, quantize
+    from export import graph, metadata
+
+    lay = net.layout((H, W), {"weights": "random (benchmark)"})
+    lay = dataclasses.replace(lay, input=dataclasses.replace(lay.input, layout=layout, color=color))
+    model = graph.build_graph(net, nhwc_uint8=layout == "NHWC-uint8", color=color)
+    metadata.set_metadata(model, metadata.metadata_props(lay, metadata.grid_note(net, (H, W))))
+    onnx.save(model, str(path))
+    return lay
+
+
+def build_files(folder: Path, variants, int8_for) -> dict:
+    """{(backbone, width, precision, layout): path}, plus GMAC per (backbone, width)."""
+    from export import quantize
     from export.verify import probe_frame
 
     files, gmac = {}, {}
@@ -160,12 +171,8 @@ def build_files(folder: Path, variants, int8_for) -> dict:
         gmac[(backbone, width)] = count_macs(net) / 1e9
         layouts = [("NHWC-uint8", "BGR")] + ([("NCHW-float", "RGB")] if (backbone, width) == LIGHT[0] else [])
         for lay_name, color in layouts:
-            lay = net.layout((H, W), {"weights": "random (benchmark)"})
-            lay = dataclasses.replace(lay, input=dataclasses.replace(lay.input, layout=lay_name, color=color))
-            model = graph.build_graph(net, nhwc_uint8=lay_name == "NHWC-uint8", color=color)
-            metadata.set_metadata(model, metadata.metadata_props(lay, metadata.grid_note(net, (H, W))))
             path = folder / f"{backbone}-{width:g}-fp32-{lay_name}.onnx"
-            onnx.save(model, str(path))
+            lay = write_fp32(net, path, lay_name, color)
             files[(backbone, width, "fp32", lay_name)] = path
             if (backbone, width) in int8_for and lay_name == "NHWC-uint8":
                 q = folder / f"{backbone}-{width:g}-int8-{lay_name}.onnx"

@@ -25,20 +25,11 @@ NET = bi.ROBOT
 
 def build(folder: Path) -> dict:
     """{float_convs: int8 path} for 0 and FLOAT_CONVS."""
-    import dataclasses
-
-    import onnx
-
-    from export import graph, metadata, quantize
+    from export import quantize
     from export.verify import probe_frame
 
-    net = bi._random_net(*NET)
-    lay = net.layout((bi.H, bi.W), {"weights": "random (benchmark)"})
-    lay = dataclasses.replace(lay, input=dataclasses.replace(lay.input, layout="NHWC-uint8", color="BGR"))
-    model = graph.build_graph(net)
-    metadata.set_metadata(model, metadata.metadata_props(lay, metadata.grid_note(net, (bi.H, bi.W))))
     fp32 = folder / "fp32.onnx"
-    onnx.save(model, str(fp32))
+    lay = bi.write_fp32(bi._random_net(*NET), fp32)
     frames = [probe_frame((bi.H, bi.W), seed=i) for i in range(8)]
     files = {}
     for k in (0, quantize.FLOAT_CONVS):

@@ -12,7 +12,6 @@ normalising one, CPU ms per frame median / p90 and the difference.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import os
 import sys
 import tempfile
@@ -27,21 +26,15 @@ NET = ("efficientnet_lite0@10", 1.0)
 
 def build(folder: Path) -> dict:
     """{(mode, precision): path} for mode none / standardise of one random net."""
-    import onnx
-
-    from export import graph, metadata, quantize
+    from export import quantize
     from export.verify import probe_frame
 
     net = bi._random_net(*NET)
     files = {}
     for mode in ("none", "standardise"):
         net.cfg.photometric_norm = mode  # the graph's input stage reads it; the weights stay the same
-        lay = net.layout((bi.H, bi.W), {"weights": "random (benchmark)"})
-        lay = dataclasses.replace(lay, input=dataclasses.replace(lay.input, layout="NHWC-uint8", color="BGR"))
         path = folder / f"{mode}-fp32.onnx"
-        model = graph.build_graph(net)
-        metadata.set_metadata(model, metadata.metadata_props(lay, metadata.grid_note(net, (bi.H, bi.W))))
-        onnx.save(model, str(path))
+        lay = bi.write_fp32(net, path)
         q = folder / f"{mode}-int8.onnx"
         quantize.quantize(path, q, lay, [probe_frame((bi.H, bi.W), seed=i) for i in range(8)])
         files[(mode, "fp32")], files[(mode, "int8")] = path, q
