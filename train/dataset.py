@@ -4,7 +4,10 @@ One training example is a labelled frame: its image, its one demonstrated class,
 centre and distance.  A batch draws frames class-balanced (each class equally often, after
 the paper's straight downsampling), mirrors half of them (left <-> right), cuts one view of a
 kind drawn from S / P / N in equal proportions with the Path Sampler, and applies the
-appearance augmentation to the view.
+appearance augmentation to the view.  A frame may also carry extras: directions other drives
+took at the same place (train/labels/crossdrive.py), located by their own attention centres;
+a view gets +1 / -1 / unknown for each of them from where its safe zone lies (`zone_target`),
+the same rule the paper's positive and negative views apply to the assigned class.
 """
 from __future__ import annotations
 
