@@ -108,3 +108,16 @@ def test_nearest_match_is_the_same_in_chunks():
     assert np.isfinite(whole[1]).sum() > 10
     assert np.array_equal(whole[1], small[1]) and np.array_equal(whole[0][np.isfinite(whole[1])],
                                                                  small[0][np.isfinite(small[1])])
+
+
+def test_overlay_picks_include_frames_completed_across_drives():
+    from train.labels.figures import pick_frames
+
+    labels = [{"frame": f, "direction": ("straight", "left", "right")[f % 3]} for f in range(60)]
+    plain = pick_frames(labels, 6)
+    assert len(plain) == 6 and not any("extra" in lab for lab in plain)
+    for lab in labels[40:50]:
+        lab["extra"] = [{"direction": "left", "u": 1.0, "v": 1.0, "distance_m": 5.0}]
+    picked = pick_frames(labels, 6)
+    assert len(picked) == 6 and 1 <= sum("extra" in lab for lab in picked) <= 2
+    assert [lab["frame"] for lab in picked] == sorted(lab["frame"] for lab in picked)

@@ -50,14 +50,15 @@ def top_view(tracks, track_labels, path):
 
 def draw_frame(img, uv_points, point_cls, label, truth_row=None):
     """Projected future poses as dots in their class colour, the label's attention centre as a
-    square (runtime.overlay's "label" style), and truth's affordances when there are any."""
+    square (runtime.overlay's "label" style; the cross-drive extras beside it, same style), and
+    truth's affordances when there are any."""
     import cv2
 
     from runtime.overlay import COLORS, draw_affordances
 
     for (u, v), c in zip(uv_points, point_cls):
         cv2.circle(img, (int(round(u)), int(round(v))), 3, COLORS[CLASSES[int(c)]], -1, lineType=cv2.LINE_AA)
-    draw_affordances(img, [label], style="label", row=0)
+    draw_affordances(img, [label, *label.get("extra", [])], style="label", row=0)
     if truth_row is not None:
         draw_affordances(img, truth_row.get("affordances", []), style="truth", row=1)
     return img
@@ -76,7 +77,14 @@ def pick_frames(labels, n):
         k = min(per, len(labs))
         idx = np.linspace(0, len(labs) - 1, k + 2)[1:-1].round().astype(int)  # inside, not the ends
         out.extend(labs[i] for i in np.unique(idx))
-    return sorted(out, key=lambda lab: lab["frame"])[:n]
+    out = sorted(out, key=lambda lab: lab["frame"])[:n]
+    # and a few frames completed across drives, if there are any (in place of the last picks)
+    extra = [lab for lab in labels if lab.get("extra") and lab not in out]
+    k = min(len(extra), max(1, n // 3)) if extra else 0
+    if k:
+        idx = np.unique(np.linspace(0, len(extra) - 1, k + 2)[1:-1].round().astype(int))
+        out = sorted(out[:n - len(idx)] + [extra[i] for i in idx], key=lambda lab: lab["frame"])
+    return out
 
 
 def overlays(drives, track_labels_by_drive, results, max_distance, out_dir, n=6):
