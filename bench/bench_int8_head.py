@@ -45,12 +45,9 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=60, help="frames per file and process")
     ap.add_argument("--rounds", type=int, default=3, help="processes")
     args = ap.parse_args(argv)
-    folder = Path(tempfile.mkdtemp(prefix="bench-int8-head-"))
-    files = build(folder)
-    all_int8, head_float, loads = bi.ab(files[0], files[FLOAT_CONVS], args.repeats, args.rounds)
-    for p in folder.iterdir():
-        p.unlink()
-    folder.rmdir()
+    with tempfile.TemporaryDirectory(prefix="bench-int8-head-") as folder:
+        files = build(Path(folder))
+        all_int8, head_float, loads = bi.ab(files[0], files[FLOAT_CONVS], args.repeats, args.rounds)
     a, b = bi.percentile(all_int8, 50), bi.percentile(head_float, 50)
     cmd = "python bench/bench_int8_head.py " + " ".join(argv if argv is not None else sys.argv[1:])
     print(f"Machine: {bi.cpu_line()}; load average {min(loads):.1f}..{max(loads):.1f}. {time.strftime('%Y-%m-%d')}.\n"

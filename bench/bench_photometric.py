@@ -46,19 +46,17 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=60, help="frames per file and process")
     ap.add_argument("--rounds", type=int, default=3, help="processes per precision")
     args = ap.parse_args(argv)
-    folder = Path(tempfile.mkdtemp(prefix="bench-photometric-"))
-    files = build(folder)
     loads, rows = [os.getloadavg()[0]], []
-    for precision in ("fp32", "int8"):
-        plain, norm, seen = bi.ab(files[("none", precision)], files[("standardise", precision)],
-                                  args.repeats, args.rounds)
-        loads += seen
-        a, b = bi.percentile(plain, 50), bi.percentile(norm, 50)
-        rows.append(f"| {NET[0]} {precision} | {a:.1f} / {bi.percentile(plain, 90):.1f} | "
-                    f"{b:.1f} / {bi.percentile(norm, 90):.1f} | {b - a:+.1f} ({100 * (b - a) / a:+.0f} %) | {len(plain)} |")
-    for p in folder.iterdir():
-        p.unlink()
-    folder.rmdir()
+    with tempfile.TemporaryDirectory(prefix="bench-photometric-") as folder:
+        files = build(Path(folder))
+        for precision in ("fp32", "int8"):
+            plain, norm, seen = bi.ab(files[("none", precision)], files[("standardise", precision)],
+                                      args.repeats, args.rounds)
+            loads += seen
+            a, b = bi.percentile(plain, 50), bi.percentile(norm, 50)
+            rows.append(f"| {NET[0]} {precision} | {a:.1f} / {bi.percentile(plain, 90):.1f} | "
+                        f"{b:.1f} / {bi.percentile(norm, 90):.1f} | {b - a:+.1f} ({100 * (b - a) / a:+.0f} %) "
+                        f"| {len(plain)} |")
     cmd = "python bench/bench_photometric.py " + " ".join(argv if argv is not None else sys.argv[1:])
     print(f"Machine: {bi.cpu_line()}; load average {min(loads):.1f}..{max(loads):.1f}. {time.strftime('%Y-%m-%d')}.\n"
           f"Command: `{cmd.strip()}`\n\n"

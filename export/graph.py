@@ -9,16 +9,14 @@ Two parts, joined here:
   once with dynamic batch, height and width.
 * a small hand-built input stage in front, written with onnx.helper so it stays a handful of
   nodes and is right for every input height: the grid is anchored at the image bottom, so an
-  input of height H gets pad = (view - H) mod 16 rows of zeros on top (TraceNet._prepare).  A
-  traced F.pad bakes in the pad of the tracing size (6 rows for H = 314: wrong at H = 224) and
-  the exporter spells a dynamic one as ~20 shape nodes; here it is Shape, Sub, Mod, Concat, Pad.
-  With ``nhwc_uint8`` the stage also takes the camera's uint8 H x W x 3 frame in its own colour
-  order and does Transpose, Cast, Mul, Add: the preprocessing the runtime would otherwise do in
-  numpy.  The BGR -> RGB channel reverse is folded into the first convolution's weights rather
-  than run on every frame.  A model with per-frame photometric normalisation gets it here too,
-  before the pad (statistics by ReduceMean in float64 on every other row and column, folded
-  with the mean / std into one per-frame scale and shift), so the robot normalises exactly as
-  training did; the frame still passes through two elementwise ops, not four.
+  input of height H gets (view - H) mod 16 rows on top (TraceNet._prepare).  A traced F.pad
+  bakes in the pad of the tracing size (6 rows for H = 314: wrong at H = 224) and the exporter
+  spells a dynamic one as ~20 shape nodes; here the row count is Shape, Sub, Mod and the rows
+  are an Expand joined by Concat.  Everything before the first convolution (the uint8 frame's
+  Transpose and Cast, mean / std, the per-frame photometric normalisation, the backbone's input
+  adapter) is one per-channel x * A + C (see _input_stage); the BGR -> RGB channel reverse is
+  folded into the first convolution's weights.  This is the preprocessing the runtime would
+  otherwise do in numpy, and the robot normalises exactly as training did.
 
 A clean-up pass then turns Constant nodes into initializers, removes the exporter's Identity
 nodes (it deduplicates equal weights through them) and folds constant zero Pads into the Conv
@@ -175,7 +173,7 @@ def _input_stage(model, nhwc_uint8: bool, color: str, opset: int = DEFAULT_OPSET
 
     mean, std = channels(cfg.mean), channels(cfg.std)
     adapter = input_adapter(model)
-    a_scale, a_shift = (channels(adapter[0]), channels(adapter[1])) if adapter else (1.0 + 0 * mean, 0 * mean)
+    a_scale, a_shift = (channels(adapter[0]), channels(adapter[1])) if adapter else (np.ones_like(mean), np.zeros_like(mean))
     nodes, inits = [], []
 
     def const(name, value, dtype=np.float32):
@@ -196,15 +194,15 @@ def _input_stage(model, nhwc_uint8: bool, color: str, opset: int = DEFAULT_OPSET
     else:
         inp = helper.make_tensor_value_info(INPUT, TensorProto.FLOAT, ["batch", 3, "height", "width"])
         h_axis, x = 2, INPUT
-        scale, bias = 1.0 + 0 * mean, 0 * mean
+        scale, bias = np.ones_like(mean), np.zeros_like(mean)
     a, c = _photometric_affine(cfg.photometric_norm, x, scale, bias, mean, std, const, node, opset, nhwc_uint8)
     # then the adapter: (x * a + c) * a_scale + a_shift
     if isinstance(a, np.ndarray):
         a, c = const("gain", a * a_scale), const("offset", c * a_scale + a_shift)
     else:
-        a = node("Mul", [a, const("adapter_scale", a_scale)], "gain")
-        c = node("Add", [node("Mul", [c, const("adapter_scale_again", a_scale)], "offset_scaled"),
-                         const("adapter_shift", a_shift)], "offset")
+        k = const("adapter_scale", a_scale)
+        a = node("Mul", [a, k], "gain")
+        c = node("Add", [node("Mul", [c, k], "offset_scaled"), const("adapter_shift", a_shift)], "offset")
     x = node("Add", [node("Mul", [x, a], "scaled"), c], "normalised")
     # the grid is anchored at the bottom: (view - H) mod 16 rows on top, holding what the model's
     # zero pad becomes after the adapter (a_shift); Mod of int64 takes the divisor's sign: 0..15
@@ -231,16 +229,16 @@ def _photometric_affine(mode, x, scale, bias, mean, std, const, node, opset: int
     if mode == "standardise":
         # (x * scale + bias - mu_n) / max(sd_n, floor) with mu_n = mu * scale + bias, sd_n = sd * scale:
         # a = scale / max(sd * scale, floor), c = -mu * a
-        sd_n = node("Max", [node("Mul", [sd, const("scale", scale)], "frame_std_normalised"),
-                            const("min_std", MIN_STD / std)], "std_floor")
-        a = node("Div", [const("scale_again", scale), sd_n], "photometric_gain")
+        k = const("scale", scale)
+        sd_n = node("Max", [node("Mul", [sd, k], "frame_std_normalised"), const("min_std", MIN_STD / std)], "std_floor")
+        a = node("Div", [k, sd_n], "photometric_gain")
         return a, node("Neg", [node("Mul", [mu, a], "mean_times_gain")], "photometric_offset")
     # grey world in 0..1 pixel units p = (x * scale + bias) * std + mean = x * ps + pb:
     # out = (p * g - mean) / std with g = mean / max(mean of p, floor): a = ps * g / std, c = (pb * g - mean) / std
     ps, pb = scale * std, bias * std + mean
     pm = node("Add", [node("Mul", [mu, const("p_scale", ps)], "mean_scaled"), const("p_bias", pb)], "pixel_mean")
-    g = node("Div", [const("mean", mean), node("Max", [pm, const("min_mean", MIN_MEAN + 0 * mean)], "mean_floor")],
-             "grey_gains")
+    floor = node("Max", [pm, const("min_mean", np.full_like(mean, MIN_MEAN))], "mean_floor")
+    g = node("Div", [const("mean", mean), floor], "grey_gains")
     a = node("Mul", [g, const("ps_over_std", ps / std)], "photometric_gain")
     c = node("Sub", [node("Mul", [g, const("pb_over_std", pb / std)], "gains_biased"), const("mean_over_std", mean / std)],
              "photometric_offset")

@@ -7,9 +7,9 @@ float, top pad; export/graph.py) stays in float: it is cheap, and quantising it 
 normalised pixels twice.  The first FLOAT_CONVS convolutions stay in float too: on
 EfficientNet-Lite that is the stem and the first MBConv block (3 -> 32 -> 32 dw -> 16 channels at
 stride 2), where ONNX Runtime's int8 kernels are at their weakest (a 3-channel input, a
-depthwise conv over the largest map) and its fp32 NCHWc kernels fuse conv + ReLU6: the whole
-int8 file ran 7-8 % faster that way on the demo model (bench/bench_inference.py, docs).  The
-first QuantizeLinear sits after them.
+depthwise conv over the largest map) and its fp32 NCHWc kernels fuse conv + ReLU6: the robot's
+int8 file runs 27 % faster that way (bench/bench_int8_head.py, docs/benchmarks.md).  The first
+QuantizeLinear sits after them.
 
 Calibration frames are read from the drives (runtime.drivelog.read_drive), spread evenly over
 all their frames and resized to the declared input size exactly as `tracenet evaluate` feeds
@@ -98,8 +98,11 @@ def quantize(fp32_path, int8_path, layout, frames, float_convs: int = FLOAT_CONV
     convs = [i for i, n in enumerate(nodes) if n.op_type == "Conv"]
     # the input stage and everything up to the FLOAT_CONVS-th convolution, activations included
     # (a quantised Clip between two float convs would add a Quantize / Dequantize pair)
-    head = [n.name for n in nodes[:convs[min(float_convs, len(convs)) - 1] + 1]] if float_convs else \
-        [n.name for n in nodes if n.name.startswith(STAGE_PREFIX)]
+    if float_convs:
+        last = convs[min(float_convs, len(convs)) - 1]
+        head = [n.name for n in nodes[:last + 1]]
+    else:
+        head = [n.name for n in nodes if n.name.startswith(STAGE_PREFIX)]
     with _quiet_root_logger():
         quantize_static(str(fp32_path), str(int8_path), _reader(model.graph.input[0].name, layout, frames),
                         quant_format=QuantFormat.QDQ, activation_type=QuantType.QUInt8,
