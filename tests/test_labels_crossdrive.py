@@ -29,9 +29,12 @@ def drive(name, segments, start=(0.0, 0.0), heading=0.0, step=0.25):
 def complete(*drives, params=CrossDriveParams()):
     logs, poses, tracks = zip(*drives)
     results = [{"labels": label_drive([tr], CAM, d.frame_times, *pq, MAX_D)[0]} for d, pq, tr in drives]
-    n = complete_across_drives(list(logs), list(poses), results, {i: [tr] for i, tr in enumerate(tracks)},
-                               MAX_D, params)
+    n, _ = complete_across_drives(list(logs), list(poses), results, {i: [tr] for i, tr in enumerate(tracks)},
+                                  MAX_D, params)
     return n, [r["labels"] for r in results]
+
+
+ABSENT = CrossDriveParams(absent=True)
 
 
 STRAIGHT = (("straight", 45.0),)
@@ -121,3 +124,63 @@ def test_overlay_picks_include_frames_completed_across_drives():
     picked = pick_frames(labels, 6)
     assert len(picked) == 6 and 1 <= sum("extra" in lab for lab in picked) <= 2
     assert [lab["frame"] for lab in picked] == sorted(lab["frame"] for lab in picked)
+
+
+# --- absent directions (CrossDriveParams(absent=True)) --------------------------------------
+
+def test_absent_names_what_no_drive_took_once_enough_drives_passed():
+    a, a2, b = drive("a", STRAIGHT), drive("a2", STRAIGHT, start=(0.0, 0.3)), drive("b", LEFT_AT_8)
+    _, (la, _, _) = complete(a, a2, b, params=ABSENT)
+    assert la[0]["absent"] == ["right"]          # three drives passed: straight and left taken, right by none
+    x_of = {lab["frame"]: a[1][0][lab["frame"], 0] for lab in la}
+    past = [lab for lab in la if x_of[lab["frame"]] > 14.0]
+    assert past and all("absent" not in lab for lab in past)   # b has gone: only a and a2 pass there
+    # two drives are not enough, and the guard is what decides
+    _, (la2, _) = complete(a, b, params=ABSENT)
+    assert "absent" not in la2[0]
+    _, (la3, _) = complete(a, b, params=CrossDriveParams(absent=True, absent_min_drives=2))
+    assert la3[0]["absent"] == ["right"]
+    _, (la4, _, _) = complete(a, a2, b)          # off by default
+    assert not any("absent" in lab for lab in la4)
+
+
+def test_a_frame_on_its_own_turn_has_every_other_direction_absent_even_alone():
+    b = drive("b", LEFT_AT_8)
+    _, (lb,) = complete(b, params=ABSENT)
+    on_turn = [lab for lab in lb if lab["distance_m"] == 0.0]
+    assert on_turn and all(lab["absent"] == ["straight", "right"] for lab in on_turn)
+    assert all("absent" not in lab for lab in lb if lab["distance_m"] > 0.0)
+
+
+def test_a_branch_just_beyond_the_horizon_is_not_called_absent():
+    # b turns left at x = 20; a and a2 go straight on.  Where b's own label is still straight (the
+    # turn is beyond its horizon), left is "not taken" at the matched frame itself, but b takes it
+    # within the next metres: the margin keeps it unknown
+    late_left = (("straight", 20.0), ("left", 6.0, 90.0), ("straight", 30.0))
+    a, a2, b = drive("a", (("straight", 60.0),)), drive("a2", (("straight", 60.0),), start=(0.0, 0.3)), \
+        drive("b", late_left)
+    x = a[1][0][:, 0]
+
+    def left_absent_before_extra(margin):
+        _, (la, _, _) = complete(a, a2, b, params=CrossDriveParams(absent=True, absent_margin_m=margin))
+        first = min(x[lab["frame"]] for lab in la if any(e["direction"] == "left" for e in lab.get("extra", [])))
+        return [x[lab["frame"]] for lab in la if "left" in lab.get("absent", []) and first - 3.0 < x[lab["frame"]] < first]
+
+    assert left_absent_before_extra(0.0)          # without the margin the horizon's edge is called absent
+    assert not left_absent_before_extra(3.0)
+
+
+def test_absent_goes_through_the_label_files_and_is_checked(tmp_path):
+    a, a2, b = drive("a", STRAIGHT), drive("a2", STRAIGHT, start=(0.0, 0.3)), drive("b", LEFT_AT_8)
+    _, (la, _, _) = complete(a, a2, b, params=ABSENT)
+    for lab in la:
+        lab["image"] = f"images/{lab['frame']:06d}.png"
+    index = write_labels(tmp_path, "test", {}, 0, [{"name": "a", "drive": tmp_path, "frames": len(a[0].frame_times),
+                                                     "labels": la}])
+    rows = read_drive_labels(index.parent / "a" / "labels.jsonl")
+    assert rows[0]["absent"] == ["right"] and rows[0]["extra"][0]["direction"] == "left"
+    text = (index.parent / "a" / "labels.jsonl").read_text()
+    for bad_absent in ('["left"]', '["straight"]', '["right", "right"]', '["up"]'):  # an extra's, its own, twice, unknown
+        (tmp_path / "bad.jsonl").write_text(text.replace('"absent": ["right"]', f'"absent": {bad_absent}', 1))
+        with pytest.raises(LabelFileError, match=r"bad.jsonl:1: 'absent'"):
+            read_drive_labels(tmp_path / "bad.jsonl")

@@ -257,6 +257,24 @@ def test_extra_labels_are_located_positives_and_negatives_and_the_rest_stays_unk
     assert (CLASSES[m.cls], m.u) == ("right", 507.0)
 
 
+def test_absent_directions_are_negative_in_every_view_and_follow_the_mirror():
+    from train.dataset import Example, ViewSampler
+
+    class Store:
+        def image(self, d, f):
+            return np.full((314, 628, 3), 90, np.uint8)
+
+    straight, left, right = (CLASSES.index(c) for c in ("straight", "left", "right"))
+    ex = Example(0, 0, PartialLabel(straight, 300.0, 140.0, 15.0), absent=(right,))
+    rng = np.random.default_rng(0)
+    _, t, kinds = ViewSampler(Store(), [ex], 224, mirror=False).batch(rng, 24)
+    assert set(kinds) == {"S", "P", "N"}
+    assert (t["ml"][:, right] == -1).all() and (t["ml"][:, left] == 0).all()   # left stays unknown
+    _, t, _ = ViewSampler(Store(), [ex], 224, mirror=True).batch(rng, 40)
+    mirrored = t["ml"][:, left] == -1                                          # mirrored frames: right -> left
+    assert 0 < int(mirrored.sum()) < 40 and ((t["ml"][:, right] == -1) == ~mirrored).all()
+
+
 def test_zone_mask_names_the_assigned_class_even_with_other_positives():
     """An oracle view of a left frame may also carry straight = +1; the outside-zone negative is
     still for left (the class whose safe zone the mask was cut around)."""

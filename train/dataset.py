@@ -7,7 +7,9 @@ kind drawn from S / P / N in equal proportions with the Path Sampler, and applie
 appearance augmentation to the view.  A frame may also carry extras: directions other drives
 took at the same place (train/labels/crossdrive.py), located by their own attention centres;
 a view gets +1 / -1 / unknown for each of them from where its safe zone lies (`zone_target`),
-the same rule the paper's positive and negative views apply to the assigned class.
+the same rule the paper's positive and negative views apply to the assigned class.  A frame may
+also list absent directions (no drive took them there, or the frame is on its own turn:
+`tracenet label --absent`): those are -1 in every view of the frame.
 """
 from __future__ import annotations
 
@@ -20,8 +22,8 @@ import torch
 from runtime.drivelog import read_drive
 from train.model.config import CLASSES
 from train.model.photometric import SUBSAMPLE, frame_statistics
-from train.views import (KINDS, PartialLabel, crop, mirror_image, mirror_label, outside_zone_cells, safe_zone,
-                         sample_views, stack_targets)
+from train.views import (KINDS, PartialLabel, crop, mirror_class, mirror_image, mirror_label, outside_zone_cells,
+                         safe_zone, sample_views, stack_targets)
 
 
 @dataclass(frozen=True)
@@ -30,6 +32,7 @@ class Example:
     frame: int          # index into that drive's images.txt
     label: PartialLabel
     extras: tuple = ()  # PartialLabel of directions other drives took here (train/labels/crossdrive.py)
+    absent: tuple = ()  # class indices no drive took here: known negatives in every view
 
 
 class FrameStore:
@@ -57,8 +60,9 @@ def examples_from_labels(index_path):
         for r in rows:
             extras = tuple(PartialLabel.from_direction(e["direction"], e["u"], e["v"], e["distance_m"])
                            for e in r.get("extra", []))
+            absent = tuple(CLASSES.index(a) for a in r.get("absent", []))
             examples.append(Example(d, int(r["frame"]), PartialLabel.from_direction(
-                r["direction"], r["u"], r["v"], r["distance_m"]), extras))
+                r["direction"], r["u"], r["v"], r["distance_m"]), extras, absent))
     return paths, examples
 
 
@@ -172,11 +176,12 @@ class ViewSampler:
         crops, views, outside, stats = [], [], [], []
         while len(views) < n:
             ex = self._draw_example(rng)
-            img, label, extras = self.store.image(ex.drive, ex.frame), ex.label, ex.extras
+            img, label, extras, absent = self.store.image(ex.drive, ex.frame), ex.label, ex.extras, ex.absent
             mirrored = self.mirror and rng.random() < 0.5
             if mirrored:
                 w = img.shape[1]
                 img, label, extras = mirror_image(img), mirror_label(label, w), [mirror_label(e, w) for e in extras]
+                absent = [mirror_class(k) for k in absent]
             kind = self.kinds[rng.integers(len(self.kinds))]
             got = sample_views(img.shape[:2], label, rng, kinds=(kind,), size=self.size, zone_hw=self.zone_hw)
             if not got:  # a negative view that does not fit this frame
@@ -184,6 +189,8 @@ class ViewSampler:
             view = got[0]
             if extras:
                 extra_targets(view, extras, self.zone_hw)
+            for k in absent:  # absent from the whole frame, so from every view of it
+                view.targets["ml"][k] = -1.0
             if self.oracle:
                 row = self.store.drives[ex.drive].truth[ex.frame]
                 oracle_targets(view, row, label.cls, img.shape[1] if mirrored else None, self.zone_hw)

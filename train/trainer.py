@@ -253,7 +253,8 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path
     if rank == 0:
         print(f"training {mcfg.backbone} (x{mcfg.width_mult}, pretrained={unwrap(model).backbone.pretrained}) on "
               f"{len(train_ex)} labelled frames {sampler.class_counts()} "
-              f"({sum(1 for e in train_ex if e.extras)} with extras from other drives), {len(val_ex)} held out; "
+              f"({sum(1 for e in train_ex if e.extras)} with extras from other drives, "
+              f"{sum(1 for e in train_ex if e.absent)} with absent directions), {len(val_ex)} held out; "
               f"{cfg.epochs} epochs x {cfg.steps_per_epoch} steps x {cfg.batch_size} views x {world} process(es)")
         atomic_write_text(out / "train-config.json", json.dumps(asdict(cfg), indent=2))
     csv_path = out / "metrics.csv"

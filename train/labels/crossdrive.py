@@ -18,6 +18,16 @@ direction truth has at that frame, with it 97 %).  Nothing is inferred where no 
 classes no drive demonstrated at a place stay unknown, as in the paper; this only moves labels
 between drives, with the geometry of the place.  Training uses extras as located positives
 (train/dataset.py: +1 in views that contain their safe zone, -1 in views disjoint from it).
+
+Absent directions (opt-in, `absent=True`): the same matches also say which directions *no*
+drive took at a place.  Where at least `absent_min_drives` drives (this one included) have a
+label here and none of them names direction c, c is written as `absent` (a known negative,
+-1 in every view of the frame).  This assumes the recorded drives together cover every branch
+of the places they share (record alternative routes: `tracenet sim --alt-routes`); five passes
+of one route do not, and would teach "no branch" at every junction the route goes straight
+through, so the guard counts drives, and the option is off by default.  A frame on its own
+turn (distance 0) has every other direction absent whatever the coverage: the robot is in the
+turn, and what is beside or behind it is not ahead (the ground truth's definition too).
 """
 from __future__ import annotations
 
@@ -26,6 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from runtime.camera import quat_to_yaw
+from .actions import CLASSES
 
 from .partial import label_one
 
@@ -35,6 +46,9 @@ class CrossDriveParams:
     enabled: bool = True
     radius_m: float = 1.5       # same place: a lateral offset between drives on one road is ~0.1-0.5 m
     heading_deg: float = 20.0   # same way (measured: 30 deg let turn starts match straight drives)
+    absent: bool = False        # also write the directions no drive took here as known negatives
+    absent_min_drives: int = 3  # drives (this one included) with a label here before "none took c" counts
+    absent_margin_m: float = 3.0  # ... and none took c from the next few metres either (the horizon's edge)
 
 
 def _frame_geometry(p, q, valid):
@@ -68,24 +82,27 @@ def _track_at(tracks, t):
 
 
 def complete_across_drives(drives, poses, results, by_drive, max_distance: float,
-                           params: CrossDriveParams = CrossDriveParams()) -> int:
-    """Add `extra` entries to the label dicts in `results` (in place); returns how many.
+                           params: CrossDriveParams = CrossDriveParams(), classes=CLASSES) -> tuple[int, int]:
+    """Add `extra` (and with params.absent, `absent`) entries to the label dicts in `results`
+    (in place); returns (extra directions added, absent directions added).
 
     drives: DriveLog per drive; poses: (p, q, valid) frame poses per drive; results: per drive
     {"labels": [label dict with frame, direction, ...]}; by_drive: {drive index: [TrackLabels]}.
     """
-    if not params.enabled or len(drives) < 2:
-        return 0
+    if not params.enabled:
+        return 0, 0
     geo = [_frame_geometry(*pq) for pq in poses]
     by_frame = [{lab["frame"]: lab for lab in r["labels"]} for r in results]
     cos_max = np.cos(np.radians(params.heading_deg))
-    added = 0
+    added = absent_added = 0
     for a, res in enumerate(results):
         if not res["labels"]:
             continue
         frames = np.array([lab["frame"] for lab in res["labels"]])
         pa, ya = geo[a][0][frames], geo[a][1][frames]                        # (Fa, 2), (Fa,)
         best = [{} for _ in frames]                                           # direction -> (match m, entry)
+        seen = [{lab["direction"]} for lab in res["labels"]]                  # directions taken here
+        voters = np.ones(len(frames), int)                                    # drives with a label here
         for b in range(len(drives)):
             if b == a or not by_frame[b]:
                 continue
@@ -93,8 +110,12 @@ def complete_across_drives(drives, poses, results, by_drive, max_distance: float
             for i in np.flatnonzero(np.isfinite(dist)):
                 fb = int(nearest[i])
                 other = by_frame[b].get(fb)
+                if other is None:
+                    continue
+                seen[i].add(other["direction"])
+                voters[i] += 1
                 own = res["labels"][i]
-                if other is None or other["direction"] == own["direction"] or own["distance_m"] <= 0.0:
+                if other["direction"] == own["direction"] or own["distance_m"] <= 0.0:
                     continue  # (a frame already on its turn has committed: nothing else is open there)
                 m = float(dist[i])
                 if other["direction"] in best[i] and best[i][other["direction"]][0] <= m:
@@ -114,4 +135,21 @@ def complete_across_drives(drives, poses, results, by_drive, max_distance: float
             if found:
                 res["labels"][i]["extra"] = [e for _, e in sorted(found.values(), key=lambda x: x[1]["direction"])]
                 added += len(found)
-    return added
+        if params.absent:
+            # a branch whose entry is just beyond one drive's horizon is just inside truth's: a
+            # direction counts as taken here when it was taken anywhere in the next margin metres
+            # (measured on the default campus: 0.7 of the wrong absences were 13-15 m away)
+            s_a = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(pa, axis=0), axis=1))]   # (Fa,) travel, m
+            ends = np.searchsorted(s_a, s_a + params.absent_margin_m, side="right")
+            for i, lab in enumerate(res["labels"]):
+                if lab["distance_m"] <= 0.0:   # on its own turn: nothing else is ahead
+                    missing = [c for c in classes if c != lab["direction"]]
+                elif voters[i] >= params.absent_min_drives:
+                    taken = set().union(*seen[i:ends[i]])
+                    missing = [c for c in classes if c not in taken]
+                else:
+                    continue
+                if missing:
+                    lab["absent"] = missing
+                    absent_added += len(missing)
+    return added, absent_added

@@ -51,16 +51,19 @@ def top_view(tracks, track_labels, path):
 def draw_frame(img, uv_points, point_cls, label, truth_row=None):
     """Projected future poses as dots in their class colour, the label's attention centre as a
     square (runtime.overlay's "label" style; the cross-drive extras beside it, same style), and
-    truth's affordances when there are any."""
+    truth's affordances when there are any; the directions the label calls absent as a line of
+    text at the bottom."""
     import cv2
 
-    from runtime.overlay import COLORS, draw_affordances
+    from runtime.overlay import COLORS, draw_affordances, put_text
 
     for (u, v), c in zip(uv_points, point_cls):
         cv2.circle(img, (int(round(u)), int(round(v))), 3, COLORS[CLASSES[int(c)]], -1, lineType=cv2.LINE_AA)
     draw_affordances(img, [label, *label.get("extra", [])], style="label", row=0)
     if truth_row is not None:
         draw_affordances(img, truth_row.get("affordances", []), style="truth", row=1)
+    if label.get("absent"):
+        put_text(img, "absent: " + ", ".join(label["absent"]), (6, img.shape[0] - 8), (255, 255, 255))
     return img
 
 

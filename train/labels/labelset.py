@@ -18,6 +18,7 @@ from .actions import CLASSES
 INDEX_NAME = "labels-index.json"
 LABEL_KEYS = ("frame", "t", "image", "direction", "u", "v", "distance_m", "state")
 EXTRA_KEYS = ("direction", "u", "v", "distance_m", "from", "match_m")  # "extra": optional list of these
+# "absent": optional list of direction names no drive took at this place (known negatives)
 DRIVE_KEYS = ("name", "drive", "labels", "frames", "labelled")
 
 
@@ -61,6 +62,8 @@ def write_labels(out_dir, version: str, params: dict, seed: int, drives):
             row = {k: lab[k] for k in LABEL_KEYS}
             if lab.get("extra"):  # directions other drives took here (train/labels/crossdrive.py)
                 row["extra"] = [{k: e[k] for k in EXTRA_KEYS if k in e} for e in lab["extra"]]
+            if lab.get("absent"):  # directions no drive took here (train/labels/crossdrive.py)
+                row["absent"] = list(lab["absent"])
             lines.append(json.dumps(row))
         atomic_write_text(out_dir / rel, "".join(x + "\n" for x in lines))
         entries.append({"name": name, "drive": str(Path(d["drive"]).resolve()), "labels": rel,
@@ -116,6 +119,12 @@ def _check_label(lab, path, n):
         for key in ("u", "v", "distance_m"):
             if not isinstance(e.get(key), (int, float)) or not math.isfinite(e[key]):
                 raise LabelFileError(path, f"extra[{j}]: '{key}' must be a finite number", n)
+    absent = lab.get("absent", [])
+    taken = {lab["direction"], *(e["direction"] for e in extra)}
+    if not isinstance(absent, list) or any(a not in CLASSES or a in taken for a in absent) \
+            or len(set(absent)) != len(absent):
+        raise LabelFileError(path, f"'absent' must list distinct directions among {', '.join(CLASSES)} that "
+                                   "are neither the label's own nor an extra's", n)
 
 
 def read_drive_labels(path):

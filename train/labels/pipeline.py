@@ -162,7 +162,8 @@ def label_drives(drive_paths, out_dir, params: LabelParams = LabelParams(), log=
 
     from . import figures as figs
     from .labelset import write_labels
-    from .quality import compare, extras_quality, format_summary, summarise, summarise_extras
+    from .quality import (absent_quality, compare, extras_quality, format_summary, summarise, summarise_absent,
+                          summarise_extras)
 
     if not drive_paths:
         raise TraceNetError("no drive logs given")
@@ -213,8 +214,9 @@ def label_drives(drive_paths, out_dir, params: LabelParams = LabelParams(), log=
                         "reasons": dict(reasons)})
         if d.truth is not None:
             quality_rows.extend(compare(labels, d.truth, len(d)))
-    n_extra = complete_across_drives(drives, poses, results, by_drive, params.max_distance, params.cross_drive)
-    extras_summary = None
+    n_extra, n_absent = complete_across_drives(drives, poses, results, by_drive, params.max_distance,
+                                               params.cross_drive)
+    extras_summary = absent_summary = None
     if params.cross_drive.enabled and len(drives) > 1:
         _say(log, f"cross-drive: {n_extra} extra directions on "
                   f"{sum(1 for r in results for lab in r['labels'] if lab.get('extra'))} frames "
@@ -225,6 +227,16 @@ def label_drives(drive_paths, out_dir, params: LabelParams = LabelParams(), log=
             _say(log, f"  extras vs truth: {100 * extras_summary['in_truth']:.1f}% name a direction truth has there; "
                       f"centre median {extras_summary['px_median']:.1f} px, "
                       f"{100 * extras_summary['within_cell']:.1f}% within 16 px")
+    if params.cross_drive.enabled and params.cross_drive.absent:
+        _say(log, f"cross-drive: {n_absent} absent directions on "
+                  f"{sum(1 for r in results for lab in r['labels'] if lab.get('absent'))} frames "
+                  f"(on the frame's own turn, or no drive of >= {params.cross_drive.absent_min_drives} took them)")
+        parts = [absent_quality(r["labels"], d.truth) for r, d in zip(results, drives) if d.truth is not None]
+        if parts and n_absent:
+            absent_summary = summarise_absent(parts)
+            _say(log, "  absent vs truth: " + "; ".join(
+                f"{src} {v['absent']} ({100 * v['wrong']:.1f}% where truth has that direction)"
+                for src, v in absent_summary.items()))
 
     index_path = write_labels(out_dir, __version__, params.to_dict(), params.seed, results)
     _say(log, f"wrote {index_path}")
@@ -247,6 +259,8 @@ def label_drives(drive_paths, out_dir, params: LabelParams = LabelParams(), log=
         report["quality"] = summary
         if extras_summary is not None:
             report["quality"]["extras"] = extras_summary
+        if absent_summary is not None:
+            report["quality"]["absent"] = absent_summary
         for line in format_summary(summary):
             _say(log, line)
     atomic_write_text(out_dir / "labels-report.json", json.dumps(report, indent=1, default=float) + "\n")
