@@ -34,7 +34,7 @@ def complete(*drives, params=CrossDriveParams()):
     return n, [r["labels"] for r in results]
 
 
-ABSENT = CrossDriveParams(absent=True)
+CONSENSUS = CrossDriveParams(consensus_min_drives=3)
 
 
 STRAIGHT = (("straight", 45.0),)
@@ -126,30 +126,34 @@ def test_overlay_picks_include_frames_completed_across_drives():
     assert [lab["frame"] for lab in picked] == sorted(lab["frame"] for lab in picked)
 
 
-# --- absent directions (CrossDriveParams(absent=True)) --------------------------------------
+# --- absent directions (CrossDriveParams.on_turn, .consensus_min_drives) ---------------------
 
 def test_absent_names_what_no_drive_took_once_enough_drives_passed():
     a, a2, b = drive("a", STRAIGHT), drive("a2", STRAIGHT, start=(0.0, 0.3)), drive("b", LEFT_AT_8)
-    _, (la, _, _) = complete(a, a2, b, params=ABSENT)
+    _, (la, _, _) = complete(a, a2, b, params=CONSENSUS)
     assert la[0]["absent"] == ["right"]          # three drives passed: straight and left taken, right by none
     x_of = {lab["frame"]: a[1][0][lab["frame"], 0] for lab in la}
     past = [lab for lab in la if x_of[lab["frame"]] > 14.0]
     assert past and all("absent" not in lab for lab in past)   # b has gone: only a and a2 pass there
     # two drives are not enough, and the guard is what decides
-    _, (la2, _) = complete(a, b, params=ABSENT)
+    _, (la2, _) = complete(a, b, params=CONSENSUS)
     assert "absent" not in la2[0]
-    _, (la3, _) = complete(a, b, params=CrossDriveParams(absent=True, absent_min_drives=2))
+    _, (la3, _) = complete(a, b, params=CrossDriveParams(consensus_min_drives=2))
     assert la3[0]["absent"] == ["right"]
     _, (la4, _, _) = complete(a, a2, b)          # off by default
     assert not any("absent" in lab for lab in la4)
 
 
-def test_a_frame_on_its_own_turn_has_every_other_direction_absent_even_alone():
+def test_a_frame_on_its_own_turn_has_the_other_directions_absent_even_alone():
     b = drive("b", LEFT_AT_8)
-    _, (lb,) = complete(b, params=ABSENT)
-    on_turn = [lab for lab in lb if lab["distance_m"] == 0.0]
-    assert on_turn and all(lab["absent"] == ["straight", "right"] for lab in on_turn)
-    assert all("absent" not in lab for lab in lb if lab["distance_m"] > 0.0)
+    for mode, want in (("opposite", ["right"]), ("all", ["straight", "right"])):
+        _, (lb,) = complete(b, params=CrossDriveParams(on_turn=mode))
+        on_turn = [lab for lab in lb if lab["distance_m"] == 0.0]
+        assert on_turn and all(lab["absent"] == want for lab in on_turn), mode
+        assert all("absent" not in lab for lab in lb if lab["distance_m"] > 0.0)
+    assert not any("absent" in lab for lab in complete(b)[1][0])
+    with pytest.raises(ValueError, match="on_turn must be one of"):
+        CrossDriveParams(on_turn="left")
 
 
 def test_a_branch_just_beyond_the_horizon_is_not_called_absent():
@@ -162,7 +166,7 @@ def test_a_branch_just_beyond_the_horizon_is_not_called_absent():
     x = a[1][0][:, 0]
 
     def left_absent_before_extra(margin):
-        _, (la, _, _) = complete(a, a2, b, params=CrossDriveParams(absent=True, absent_margin_m=margin))
+        _, (la, _, _) = complete(a, a2, b, params=CrossDriveParams(consensus_min_drives=3, absent_margin_m=margin))
         first = min(x[lab["frame"]] for lab in la if any(e["direction"] == "left" for e in lab.get("extra", [])))
         return [x[lab["frame"]] for lab in la if "left" in lab.get("absent", []) and first - 3.0 < x[lab["frame"]] < first]
 
@@ -172,7 +176,7 @@ def test_a_branch_just_beyond_the_horizon_is_not_called_absent():
 
 def test_absent_goes_through_the_label_files_and_is_checked(tmp_path):
     a, a2, b = drive("a", STRAIGHT), drive("a2", STRAIGHT, start=(0.0, 0.3)), drive("b", LEFT_AT_8)
-    _, (la, _, _) = complete(a, a2, b, params=ABSENT)
+    _, (la, _, _) = complete(a, a2, b, params=CONSENSUS)
     for lab in la:
         lab["image"] = f"images/{lab['frame']:06d}.png"
     index = write_labels(tmp_path, "test", {}, 0, [{"name": "a", "drive": tmp_path, "frames": len(a[0].frame_times),

@@ -133,20 +133,23 @@ def test_bad_arguments(drives, tmp_path, capsys):
     assert rc == 1 and "--max-distance must be positive" in err
     rc, _, err = run(["label", paths[0], "--out", str(tmp_path / "o"), "--cross-drive-radius", "-1"], capsys)
     assert rc == 1 and "--cross-drive-radius must be positive" in err and len(err.strip().splitlines()) == 1
-    rc, _, err = run(["label", paths[0], "--out", str(tmp_path / "o"), "--absent", "--absent-min-drives", "1"], capsys)
-    assert rc == 1 and "--absent-min-drives must be at least 2" in err
-    rc, _, err = run(["label", paths[0], "--out", str(tmp_path / "o"), "--absent", "--no-cross-drive"], capsys)
-    assert rc == 1 and "--absent needs the cross-drive matching" in err
+    rc, _, err = run(["label", paths[0], "--out", str(tmp_path / "o"), "--absent-consensus", "1"], capsys)
+    assert rc == 1 and "--absent-consensus must be 0 (off) or at least 2" in err
+    rc, _, err = run(["label", paths[0], "--out", str(tmp_path / "o"), "--absent-on-turn", "opposite",
+                      "--no-cross-drive"], capsys)
+    assert rc == 1 and "need the cross-drive matching" in err
     rc, _, err = run(["label", str(tmp_path / "missing"), "--out", str(tmp_path / "o")], capsys)
     assert rc == 1 and "missing" in err
 
 
 def test_label_absent_end_to_end(drives, tmp_path, capsys):
-    """`--absent`: frames on their own turn list every other direction; three drives of one route
-    also give consensus absences; the report measures both against truth."""
+    """`--absent-on-turn all`: frames on their own turn list every other direction;
+    `--absent-consensus 3` on three drives of one route adds consensus absences; the report
+    measures both against truth."""
     _, paths = drives
     out = tmp_path / "labels"
-    rc, text, err = run(["label", *paths[:3], "--out", str(out), *SWEEPS, "--absent", "--no-figures"], capsys)
+    rc, text, err = run(["label", *paths[:3], "--out", str(out), *SWEEPS, "--absent-on-turn", "all",
+                         "--absent-consensus", "3", "--no-figures"], capsys)
     assert rc == 0, err
     assert "absent directions on" in text and "absent vs truth" in text
     labels = [lab for _, labs in read_labels(out / "labels-index.json") for lab in labs]
@@ -156,7 +159,7 @@ def test_label_absent_end_to_end(drives, tmp_path, capsys):
     q = json.loads((out / "labels-report.json").read_text())["quality"]["absent"]
     assert q["turn"]["absent"] > 0 and q["turn"]["wrong"] < 0.05
     assert q["consensus"]["absent"] > 0
-    # without the flag nothing is absent
+    # without the flags nothing is absent
     rc, _, _ = run(["label", *paths[:3], "--out", str(tmp_path / "plain"), *SWEEPS, "--no-figures"], capsys)
     assert rc == 0 and not any("absent" in lab for _, labs in read_labels(tmp_path / "plain" / "labels-index.json")
                                for lab in labs)

@@ -36,12 +36,12 @@ def add_arguments(p):
                         "(train/labels/crossdrive.py)")
     p.add_argument("--cross-drive-radius", type=float, default=1.5, metavar="M",
                    help="same place for the cross-drive extras: frames within this many metres (default 1.5)")
-    p.add_argument("--absent", action="store_true",
-                   help="also label the directions no drive took at a place as known negatives (needs drives "
-                        "that cover every branch of the places they share: see docs/labels.md)")
-    p.add_argument("--absent-min-drives", type=int, default=3, metavar="N",
-                   help="drives (the frame's own included) that must have passed a place before "
-                        "'none took it' counts as absent (default 3)")
+    p.add_argument("--absent-on-turn", choices=("none", "opposite", "all"), default="none",  # crossdrive.ON_TURN
+                   help="known negatives on a frame's own turn: the other turning direction (opposite) or "
+                        "every other direction (all); default none (docs/labels.md)")
+    p.add_argument("--absent-consensus", type=int, default=0, metavar="N",
+                   help="known negatives where N drives (the frame's own included) passed and none took a "
+                        "direction; assumes the drives cover every branch there (default 0: off)")
     p.add_argument("--overlays", type=int, default=6, help="overlay frames to draw (default 6; 0: none)")
     p.add_argument("--no-figures", action="store_true", help="skip the top view and the overlays")
     p.add_argument("--quiet", action="store_true", help="print only warnings and the summary")
@@ -66,10 +66,10 @@ def run(args) -> int:
         raise ValueError(f"--burn-in must be in [0, --sweeps), got {burn}")
     if args.cross_drive_radius <= 0:
         raise ValueError(f"--cross-drive-radius must be positive, got {args.cross_drive_radius}")
-    if args.absent_min_drives < 2:
-        raise ValueError(f"--absent-min-drives must be at least 2, got {args.absent_min_drives}")
-    if args.absent and args.no_cross_drive:
-        raise ValueError("--absent needs the cross-drive matching: drop --no-cross-drive")
+    if args.absent_consensus == 1 or args.absent_consensus < 0:
+        raise ValueError(f"--absent-consensus must be 0 (off) or at least 2 drives, got {args.absent_consensus}")
+    if (args.absent_on_turn != "none" or args.absent_consensus) and args.no_cross_drive:
+        raise ValueError("--absent-on-turn / --absent-consensus need the cross-drive matching: drop --no-cross-drive")
     params = LabelParams(
         max_distance=args.max_distance,
         features=replace(FeatureParams(), feature=args.feature, window_m=args.window),
@@ -77,7 +77,7 @@ def run(args) -> int:
                     alpha=args.alpha, gamma=args.gamma, resample_concentrations=args.resample_concentrations),
         straight_below=args.straight_below, min_turn_deg=args.min_turn_deg, path=args.path, seed=args.seed,
         cross_drive=CrossDriveParams(enabled=not args.no_cross_drive, radius_m=args.cross_drive_radius,
-                                     absent=args.absent, absent_min_drives=args.absent_min_drives))
+                                     on_turn=args.absent_on_turn, consensus_min_drives=args.absent_consensus))
 
     def log(msg):
         if not args.quiet or msg.startswith("warning"):

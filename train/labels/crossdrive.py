@@ -19,15 +19,19 @@ classes no drive demonstrated at a place stay unknown, as in the paper; this onl
 between drives, with the geometry of the place.  Training uses extras as located positives
 (train/dataset.py: +1 in views that contain their safe zone, -1 in views disjoint from it).
 
-Absent directions (opt-in, `absent=True`): the same matches also say which directions *no*
-drive took at a place.  Where at least `absent_min_drives` drives (this one included) have a
-label here and none of them names direction c, c is written as `absent` (a known negative,
--1 in every view of the frame).  This assumes the recorded drives together cover every branch
-of the places they share (record alternative routes: `tracenet sim --alt-routes`); five passes
-of one route do not, and would teach "no branch" at every junction the route goes straight
-through, so the guard counts drives, and the option is off by default.  A frame on its own
-turn (distance 0) has every other direction absent whatever the coverage: the robot is in the
-turn, and what is beside or behind it is not ahead (the ground truth's definition too).
+Absent directions: the same matches also say where a direction is *not* drivable, written as
+`absent` (a known negative, -1 in every view of the frame), from two opt-in sources:
+  * on the frame's own turn (distance 0), `on_turn`: "opposite" marks the other turning
+    direction absent (in a right turn nothing goes left); "all" marks straight too (truth's
+    definition as well, but measured: it taught the net "no straight" in images that show a road
+    ahead, and cost the dusk route 8-11 points direction-level);
+  * consensus, `consensus_min_drives` > 0: where at least that many drives (this one included)
+    have a label here and none of them takes direction c here or within the next
+    `absent_margin_m`, c is absent.  This assumes the drives together cover every branch of the
+    places they share; five passes of one route do not, and even the demo's alternative routes
+    leave branches undriven (measured: 18 % of these absences are wrong, and training on them
+    cut the turning recall from ~80 to 19-35 %).
+Measurements: docs/labels.md and docs/benchmarks.md, "Known negatives".
 """
 from __future__ import annotations
 
@@ -36,19 +40,26 @@ from dataclasses import dataclass
 import numpy as np
 
 from runtime.camera import quat_to_yaw
-from .actions import CLASSES
-
+from .actions import CLASSES, STRAIGHT
 from .partial import label_one
+
+ON_TURN = ("none", "opposite", "all")  # CrossDriveParams.on_turn
 
 
 @dataclass(frozen=True)
 class CrossDriveParams:
+    """Matching and the optional absent sources (module docstring)."""
+
     enabled: bool = True
     radius_m: float = 1.5       # same place: a lateral offset between drives on one road is ~0.1-0.5 m
     heading_deg: float = 20.0   # same way (measured: 30 deg let turn starts match straight drives)
-    absent: bool = False        # also write the directions no drive took here as known negatives
-    absent_min_drives: int = 3  # drives (this one included) with a label here before "none took c" counts
-    absent_margin_m: float = 3.0  # ... and none took c from the next few metres either (the horizon's edge)
+    on_turn: str = "none"       # absent on a frame's own turn: "none" | "opposite" (the other turn) | "all"
+    consensus_min_drives: int = 0  # > 0: absent where that many drives passed and none took it (0: off)
+    absent_margin_m: float = 3.0   # ... here or in the next metres (a branch just past one drive's horizon)
+
+    def __post_init__(self):
+        if self.on_turn not in ON_TURN:
+            raise ValueError(f"on_turn must be one of {', '.join(ON_TURN)}, got {self.on_turn!r}")
 
 
 def _frame_geometry(p, q, valid):
@@ -83,7 +94,7 @@ def _track_at(tracks, t):
 
 def complete_across_drives(drives, poses, results, by_drive, max_distance: float,
                            params: CrossDriveParams = CrossDriveParams(), classes=CLASSES) -> tuple[int, int]:
-    """Add `extra` (and with params.absent, `absent`) entries to the label dicts in `results`
+    """Add `extra` (and, when asked, `absent`) entries to the label dicts in `results`
     (in place); returns (extra directions added, absent directions added).
 
     drives: DriveLog per drive; poses: (p, q, valid) frame poses per drive; results: per drive
@@ -135,16 +146,19 @@ def complete_across_drives(drives, poses, results, by_drive, max_distance: float
             if found:
                 res["labels"][i]["extra"] = [e for _, e in sorted(found.values(), key=lambda x: x[1]["direction"])]
                 added += len(found)
-        if params.absent:
+        if params.on_turn != "none" or params.consensus_min_drives > 0:
             # a branch whose entry is just beyond one drive's horizon is just inside truth's: a
             # direction counts as taken here when it was taken anywhere in the next margin metres
             # (measured on the default campus: 0.7 of the wrong absences were 13-15 m away)
             s_a = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(pa, axis=0), axis=1))]   # (Fa,) travel, m
             ends = np.searchsorted(s_a, s_a + params.absent_margin_m, side="right")
             for i, lab in enumerate(res["labels"]):
-                if lab["distance_m"] <= 0.0:   # on its own turn: nothing else is ahead
-                    missing = [c for c in classes if c != lab["direction"]]
-                elif voters[i] >= params.absent_min_drives:
+                if lab["distance_m"] <= 0.0:   # on its own turn
+                    if params.on_turn == "none":
+                        continue
+                    missing = [c for c in classes if c != lab["direction"]
+                               and (params.on_turn == "all" or c != CLASSES[STRAIGHT])]
+                elif params.consensus_min_drives and voters[i] >= params.consensus_min_drives:
                     taken = set().union(*seen[i:ends[i]])
                     missing = [c for c in classes if c not in taken]
                 else:

@@ -227,16 +227,19 @@ def label_drives(drive_paths, out_dir, params: LabelParams = LabelParams(), log=
             _say(log, f"  extras vs truth: {100 * extras_summary['in_truth']:.1f}% name a direction truth has there; "
                       f"centre median {extras_summary['px_median']:.1f} px, "
                       f"{100 * extras_summary['within_cell']:.1f}% within 16 px")
-    if params.cross_drive.enabled and params.cross_drive.absent:
+    cd = params.cross_drive
+    if cd.enabled and (cd.on_turn != "none" or cd.consensus_min_drives > 0):
+        sources = ([f"on the frame's own turn ({cd.on_turn})"] if cd.on_turn != "none" else []) + \
+            ([f"no drive of >= {cd.consensus_min_drives} took it"] if cd.consensus_min_drives else [])
         _say(log, f"cross-drive: {n_absent} absent directions on "
                   f"{sum(1 for r in results for lab in r['labels'] if lab.get('absent'))} frames "
-                  f"(on the frame's own turn, or no drive of >= {params.cross_drive.absent_min_drives} took them)")
+                  f"({'; '.join(sources)})")
         parts = [absent_quality(r["labels"], d.truth) for r, d in zip(results, drives) if d.truth is not None]
         if parts and n_absent:
             absent_summary = summarise_absent(parts)
             _say(log, "  absent vs truth: " + "; ".join(
                 f"{src} {v['absent']} ({100 * v['wrong']:.1f}% where truth has that direction)"
-                for src, v in absent_summary.items()))
+                for src, v in absent_summary.items() if v["absent"]))
 
     index_path = write_labels(out_dir, __version__, params.to_dict(), params.seed, results)
     _say(log, f"wrote {index_path}")
