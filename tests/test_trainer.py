@@ -61,6 +61,41 @@ def test_same_seed_same_weights_other_seed_differs(tmp_path):
     assert any(not torch.equal(a[k], c[k]) for k in a if a[k].is_floating_point())
 
 
+def test_weight_average_is_the_hand_computed_one():
+    from train.ema import WeightAverage
+
+    net = torch.nn.Sequential(torch.nn.Linear(2, 2), torch.nn.BatchNorm1d(2))
+    avg = WeightAverage(net, decay=0.9)
+    w0 = net[0].weight.detach().clone()
+    want = w0.clone()
+    for t in range(3):
+        with torch.no_grad():
+            net[0].weight.add_(1.0)
+        net(torch.randn(4, 2))                      # BatchNorm counts a step
+        d = min(0.9, (1 + t) / (10 + t))
+        want = d * want + (1 - d) * net[0].weight.detach()
+        avg.update(net)
+    assert torch.allclose(avg.model[0].weight, want)
+    assert not torch.allclose(avg.model[0].weight, net[0].weight)       # it is an average, not a copy
+    assert int(avg.model[1].num_batches_tracked) == 3                    # integer state is copied
+    with pytest.raises(ValueError, match="decay"):
+        WeightAverage(net, 1.0)
+
+
+def test_checkpoint_ships_the_weight_average_and_resume_is_exact(tmp_path):
+    full = train(cfg(tmp_path, "full", epochs=3, ema_decay=0.9), progress=False)
+    p = read_payload(full)
+    trained, shipped = p["extra"]["trained_weights"], p["model"]
+    assert p["extra"]["weight_average"]["updates"] == 6
+    assert any(not torch.equal(trained[k], shipped[k]) for k in shipped if shipped[k].is_floating_point())
+    train(cfg(tmp_path, "cut", epochs=3, ema_decay=0.9, _stop_after_epochs=1), progress=False)
+    resumed = train(cfg(tmp_path, "cut", epochs=3, ema_decay=0.9), resume=True, progress=False)
+    r = read_payload(resumed)
+    for k in shipped:
+        assert torch.equal(shipped[k], r["model"][k]), k
+        assert torch.equal(trained[k], r["extra"]["trained_weights"][k]), k
+
+
 def test_bad_branches_rejected(tmp_path):
     with pytest.raises(ValueError, match="branches"):
         cfg(tmp_path, "x", branches="T+Q").branch_names()

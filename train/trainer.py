@@ -26,6 +26,7 @@ import torch
 from runtime.files import atomic_path, atomic_write_text
 from train.checkpoint import read_payload, save_checkpoint, unwrap
 from train.dataset import FrameStore, ViewSampler, examples_from_labels
+from train.ema import WeightAverage
 from train.losses import TraceNetLoss
 from train.model.config import CLASSES, TraceNetConfig
 from train.model.tracenet import build_model
@@ -55,6 +56,7 @@ class TrainConfig:
     val_fraction: float = 0.1        # labelled frames held out (by contiguous blocks) for validation
     threads: int = 0                 # torch intra-op threads (0: leave torch's default)
     freeze_blocks: int = 0           # backbone blocks (from the input side) kept fixed: cheaper steps
+    ema_decay: float = 0.0           # > 0: the checkpoint holds this moving average of the weights (train/ema.py)
     hold_out: tuple = ()             # drive names whose labels are left out (the familiar test drive)
     model: dict = field(default_factory=dict)  # TraceNetConfig fields
     _stop_after_epochs: int = 0      # tests: stop early as if killed (the schedule stays `epochs` long)
@@ -201,8 +203,11 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path
         mcfg = TraceNetConfig.from_dict(dict(payload["model_args"]))
     torch.manual_seed(cfg.seed)
     model = build_model(mcfg, load_pretrained=payload is None)
+    average = None
     if payload is not None:
-        model.load_state_dict(payload["model"])
+        # with a weight average the checkpoint's "model" is the average; the trained weights
+        # it continues from are kept beside it
+        model.load_state_dict(payload["extra"].get("trained_weights", payload["model"]))
 
     drive_paths, examples = examples_from_labels(cfg.labels)
     held = {i for i, p in enumerate(drive_paths) if p.name in set(cfg.hold_out)}
@@ -239,11 +244,15 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path
     frozen = freeze(model, cfg.freeze_blocks)
     opt = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=cfg.lr,
                             weight_decay=cfg.weight_decay)
+    if cfg.ema_decay:
+        average = WeightAverage(unwrap(model), cfg.ema_decay)
     start_epoch = 0
     if payload is not None:
         opt.load_state_dict(payload["optimizer"])
         ex = payload["extra"]
         loss_fn.balancer.load_state_dict(ex["balancer"])
+        if average is not None and "weight_average" in ex:
+            average.load_state_dict(ex["weight_average"], payload["model"])
         start_epoch = int(payload["epoch"]) + 1
     ddp = model
     if world > 1:
@@ -288,14 +297,17 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path
             opt.zero_grad(set_to_none=True)
             total.backward()
             opt.step()
+            if average is not None:
+                average.update(unwrap(model))
             for k, v in parts.items():
                 if v is not None:
                     sums[k] = sums.get(k, 0.0) + v
                     counts[k] = counts.get(k, 0) + 1
         mean = {k: sums[k] / counts[k] for k in sums}
         if rank == 0:
-            val = validate(unwrap(model), store, val_ex, mcfg, frozen) if val_ex else {"val_top1": float("nan"),
-                                                                              "val_ml_recall": float("nan")}
+            shipped = average.model if average is not None else unwrap(model)   # what the checkpoint holds
+            val = validate(shipped, store, val_ex, mcfg, frozen) if val_ex else {"val_top1": float("nan"),
+                                                                         "val_ml_recall": float("nan")}
             row = {"epoch": epoch + 1, "step": (epoch + 1) * cfg.steps_per_epoch, "seconds": round(time.time() - t0, 1),
                    "lr": f"{opt.param_groups[0]['lr']:.2e}", "loss_ml": mean.get("ml", ""),
                    "loss_distance": mean.get("distance", ""), "loss_top1": mean.get("top1", ""), **val}
@@ -306,7 +318,9 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path
                   f"  val ml-recall {val['val_ml_recall']:.3f}  ({row['seconds']} s)", flush=True)
             extra = {"balancer": loss_fn.balancer.state_dict(), "train_config": asdict(cfg),
                      "classes": list(CLASSES), "val": val}
-            save_checkpoint(last, model, mcfg, opt, epoch=epoch, extra=extra)
+            if average is not None:
+                extra |= {"weight_average": average.state_dict(), "trained_weights": unwrap(model).state_dict()}
+            save_checkpoint(last, shipped, mcfg, opt, epoch=epoch, extra=extra)
             _plot_curves(csv_path, out / "learning-curves.png")
         if world > 1:
             torch.distributed.barrier()

@@ -36,6 +36,9 @@ def add_arguments(p):
     p.add_argument("--threads", type=int, default=0, help="torch threads (default: torch's choice)")
     p.add_argument("--freeze-blocks", type=int, default=0,
                    help="keep the first N backbone blocks fixed (pretrained features; cheaper steps)")
+    p.add_argument("--ema", type=float, default=0.0, metavar="DECAY",
+                   help="ship a moving average of the weights with this decay per step, e.g. 0.99 "
+                        "(train/ema.py; default 0: the last step's weights)")
     p.add_argument("--hold-out", action="append", default=[], metavar="DRIVE_NAME",
                    help="leave this drive's labels out of training (repeatable)")
     p.add_argument("--resume", action="store_true", help="continue from --out/last.pt")
@@ -58,6 +61,8 @@ def run(args) -> int:
         raise ValueError(f"--photometric-norm '{args.photometric_norm}': use {', '.join(PHOTOMETRIC_MODES)}")
     if not set(args.views) <= set("SPN") or not args.views:
         raise ValueError(f"--views '{args.views}': use letters from S, P, N")
+    if args.ema and not 0.0 < args.ema < 1.0:
+        raise ValueError(f"--ema must be in (0, 1) (or 0: off), got {args.ema}")
     pretrained = None if args.pretrained in (None, "none") else args.pretrained
     model = {"backbone": args.backbone, "width_mult": args.width, "pretrained": pretrained,
              "trunk_blocks": args.trunk_blocks, "photometric_norm": args.photometric_norm}
@@ -66,7 +71,7 @@ def run(args) -> int:
                       class_balanced=not args.no_balance, views=args.views, branches=args.branches,
                       augment=args.augment, threads=args.threads, hold_out=tuple(args.hold_out),
                       freeze_blocks=args.freeze_blocks, pu_prior=args.pu_prior,
-                      zone_negatives=args.zone_negatives,
+                      zone_negatives=args.zone_negatives, ema_decay=args.ema,
                       oracle=args.oracle_truth, model=model)
     cfg.branch_names()
     last = train(cfg, resume=args.resume, progress=not args.quiet)
