@@ -149,7 +149,8 @@ def complete_across_drives(drives, poses, results, by_drive, max_distance: float
         if params.on_turn != "none" or params.consensus_min_drives > 0:
             # a branch whose entry is just beyond one drive's horizon is just inside truth's: a
             # direction counts as taken here when it was taken anywhere in the next margin metres
-            # (measured on the default campus: 0.7 of the wrong absences were 13-15 m away)
+            # (measured on the demo campus: 0.7 of the wrong absences were 13-15 m ahead; the 3 m
+            # margin removes a third of all wrong ones, 22.8 -> 18.0 %)
             s_a = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(pa, axis=0), axis=1))]   # (Fa,) travel, m
             ends = np.searchsorted(s_a, s_a + params.absent_margin_m, side="right")
             for i, lab in enumerate(res["labels"]):
