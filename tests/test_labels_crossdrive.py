@@ -188,3 +188,13 @@ def test_absent_goes_through_the_label_files_and_is_checked(tmp_path):
         (tmp_path / "bad.jsonl").write_text(text.replace('"absent": ["right"]', f'"absent": {bad_absent}', 1))
         with pytest.raises(LabelFileError, match=r"bad.jsonl:1: 'absent'"):
             read_drive_labels(tmp_path / "bad.jsonl")
+
+
+def test_overlay_prints_the_absent_directions():
+    from train.labels.figures import draw_frame
+
+    lab = {"direction": "right", "u": 400.0, "v": 200.0, "distance_m": 0.0}
+    plain = draw_frame(np.full((314, 628, 3), 90, np.uint8), np.zeros((0, 2)), [], dict(lab))
+    marked = draw_frame(np.full((314, 628, 3), 90, np.uint8), np.zeros((0, 2)), [], dict(lab, absent=["left"]))
+    differs = np.argwhere((plain != marked).any(axis=2))
+    assert len(differs) > 50 and differs[:, 0].min() > 314 - 30   # a line of text at the bottom, nothing else
