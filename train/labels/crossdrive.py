@@ -14,9 +14,9 @@ For every labelled frame f of drive A and every other drive B:
     image; when it projects into the image it becomes an `extra` entry of f's label.
 One entry per direction (from the nearest match).  A frame already on its own turn (distance 0)
 gets none: the robot has committed there (measured: without this rule 91 % of the extras name a
-direction truth has at that frame, with it 97 %).  Nothing is inferred where no drive went:
-classes no drive demonstrated at a place stay unknown, as in the paper; this only moves labels
-between drives, with the geometry of the place.  Training uses extras as located positives
+direction truth has at that frame, with it 97 %).  Extras infer nothing where no drive went:
+classes no drive demonstrated at a place stay unknown, as in the paper (unless the consensus
+source below is asked for); extras only move labels between drives, with the geometry of the place.  Training uses extras as located positives
 (train/dataset.py: +1 in views that contain their safe zone, -1 in views disjoint from it).
 
 Absent directions: the same matches also say where a direction is *not* drivable, written as
@@ -31,7 +31,7 @@ Absent directions: the same matches also say where a direction is *not* drivable
     places they share; five passes of one route do not, and even the demo's alternative routes
     leave branches undriven (measured: 18 % of these absences are wrong, and training on them
     cut the turning recall from ~80 to 19-35 %).
-Measurements: docs/labels.md and docs/benchmarks.md, "Known negatives".
+Measurements: docs/labels.md and docs/benchmarks.md, "Known negatives from trajectories".
 """
 from __future__ import annotations
 
