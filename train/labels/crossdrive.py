@@ -93,7 +93,7 @@ def _track_at(tracks, t):
 
 
 def complete_across_drives(drives, poses, results, by_drive, max_distance: float,
-                           params: CrossDriveParams = CrossDriveParams(), classes=CLASSES) -> tuple[int, int]:
+                           params: CrossDriveParams = CrossDriveParams()) -> tuple[int, int]:
     """Add `extra` (and, when asked, `absent`) entries to the label dicts in `results`
     (in place); returns (extra directions added, absent directions added).
 
@@ -157,11 +157,11 @@ def complete_across_drives(drives, poses, results, by_drive, max_distance: float
                 if lab["distance_m"] <= 0.0:   # on its own turn
                     if params.on_turn == "none":
                         continue
-                    missing = [c for c in classes if c != lab["direction"]
+                    missing = [c for c in CLASSES if c != lab["direction"]
                                and (params.on_turn == "all" or c != CLASSES[STRAIGHT])]
                 elif params.consensus_min_drives and voters[i] >= params.consensus_min_drives:
                     taken = set().union(*seen[i:ends[i]])
-                    missing = [c for c in classes if c not in taken]
+                    missing = [c for c in CLASSES if c not in taken]
                 else:
                     continue
                 if missing:

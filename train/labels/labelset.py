@@ -18,7 +18,7 @@ from .actions import CLASSES
 INDEX_NAME = "labels-index.json"
 LABEL_KEYS = ("frame", "t", "image", "direction", "u", "v", "distance_m", "state")
 EXTRA_KEYS = ("direction", "u", "v", "distance_m", "from", "match_m")  # "extra": optional list of these
-# "absent": optional list of direction names no drive took at this place (known negatives)
+# "absent": optional list of direction names known not to be drivable here (train/labels/crossdrive.py)
 DRIVE_KEYS = ("name", "drive", "labels", "frames", "labelled")
 
 
@@ -62,7 +62,7 @@ def write_labels(out_dir, version: str, params: dict, seed: int, drives):
             row = {k: lab[k] for k in LABEL_KEYS}
             if lab.get("extra"):  # directions other drives took here (train/labels/crossdrive.py)
                 row["extra"] = [{k: e[k] for k in EXTRA_KEYS if k in e} for e in lab["extra"]]
-            if lab.get("absent"):  # directions no drive took here (train/labels/crossdrive.py)
+            if lab.get("absent"):  # known negatives (train/labels/crossdrive.py)
                 row["absent"] = list(lab["absent"])
             lines.append(json.dumps(row))
         atomic_write_text(out_dir / rel, "".join(x + "\n" for x in lines))
