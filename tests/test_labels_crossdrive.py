@@ -174,6 +174,46 @@ def test_a_branch_just_beyond_the_horizon_is_not_called_absent():
     assert not left_absent_before_extra(3.0)
 
 
+LEFT_AT_40 = (("straight", 40.0), ("left", 6.0, 90.0), ("straight", 30.0))
+
+
+def test_a_turn_just_beyond_the_horizon_is_absent_until_the_truth_would_list_it():
+    from train.labels.actions import CLASSES
+    from train.labels.partial import next_turn_beyond
+    from train.labels.quality import absent_quality
+
+    b = drive("b", LEFT_AT_40)
+    x = b[1][0][:, 0]
+    # the helper: the turn at x = 40 seen from x = 20 is 20 m ahead; within the horizon it is None
+    f20 = int(np.argmin(abs(x - 20.0)))
+    cls, dist = next_turn_beyond(b[2], b[0].frame_times[f20], b[1][0][f20], MAX_D, 10.0)
+    assert CLASSES[cls] == "left" and dist == pytest.approx(20.0, abs=0.3)
+    assert next_turn_beyond(b[2], b[0].frame_times[f20], b[1][0][f20], MAX_D, 4.0) is None   # 20 > 15 + 4
+    f30 = int(np.argmin(abs(x - 30.0)))
+    assert next_turn_beyond(b[2], b[0].frame_times[f30], b[1][0][f30], MAX_D, 10.0) is None  # inside: a label
+
+    beyond = CrossDriveParams(beyond_horizon_m=10.0)       # 15 + 3 (margin) .. 15 + 10 m
+    _, (lb,) = complete(b, params=beyond)
+    got = {round(float(x[lab["frame"]]), 2): lab.get("absent") for lab in lb}
+    assert all(v == ["left"] for k, v in got.items() if 15.3 <= k <= 21.7)
+    assert all(v is None for k, v in got.items() if k < 14.7 or k > 22.3)    # too far, or in the margin / a label
+    n_abs = sum(v is not None for v in got.values())
+    _, (lb2,) = complete(b, params=CrossDriveParams(beyond_horizon_m=10.0, beyond_classes="turns"))
+    assert {tuple(lab["absent"]) for lab in lb2 if "absent" in lab} == {("left", "right")}
+    assert not any("absent" in lab for lab in complete(b)[1][0])   # off by default
+    # a drive that turns right nearer (x = 30) lends b an extra right there: right is then not absent
+    c = drive("c", (("straight", 30.0), ("right", 6.0, 90.0), ("straight", 30.0)), start=(0.0, 0.3))
+    _, (lb3, _) = complete(b, c, params=CrossDriveParams(beyond_horizon_m=10.0, beyond_classes="turns"))
+    lent = [lab for lab in lb3 if "absent" in lab and any(e["direction"] == "right" for e in lab.get("extra", []))]
+    assert lent and all(lab["absent"] == ["left"] for lab in lent)
+    # the label report counts them under their own source
+    truth = [{"affordances": []} for _ in x]
+    q = absent_quality(lb, truth)
+    assert len(q["beyond"]) == n_abs > 0 and not any(q["beyond"]) and not q["turn"] and not q["consensus"]
+    with pytest.raises(ValueError, match="beyond_classes must be one of"):
+        CrossDriveParams(beyond_classes="left")
+
+
 def test_absent_goes_through_the_label_files_and_is_checked(tmp_path):
     a, a2, b = drive("a", STRAIGHT), drive("a2", STRAIGHT, start=(0.0, 0.3)), drive("b", LEFT_AT_8)
     _, (la, _, _) = complete(a, a2, b, params=CONSENSUS)

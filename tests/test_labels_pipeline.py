@@ -138,6 +138,8 @@ def test_bad_arguments(drives, tmp_path, capsys):
     rc, _, err = run(["label", paths[0], "--out", str(tmp_path / "o"), "--absent-on-turn", "opposite",
                       "--no-cross-drive"], capsys)
     assert rc == 1 and "need the cross-drive matching" in err
+    rc, _, err = run(["label", paths[0], "--out", str(tmp_path / "o"), "--absent-beyond-horizon", "-2"], capsys)
+    assert rc == 1 and "--absent-beyond-horizon must be 0 (off) or positive" in err
     rc, _, err = run(["label", str(tmp_path / "missing"), "--out", str(tmp_path / "o")], capsys)
     assert rc == 1 and "missing" in err
 
@@ -158,7 +160,17 @@ def test_label_absent_end_to_end(drives, tmp_path, capsys):
     assert any(lab.get("absent") for lab in labels if lab["distance_m"] > 0.0)
     q = json.loads((out / "labels-report.json").read_text())["quality"]["absent"]
     assert q["turn"]["absent"] > 0 and q["turn"]["wrong"] < 0.05
-    assert q["consensus"]["absent"] > 0
+    assert q["consensus"]["absent"] > 0 and q["beyond"]["absent"] == 0
+    # `--absent-beyond-horizon 10`: turns absent while the drive's next turn is 3-10 m past 15 m
+    rc, text, err = run(["label", *paths[:3], "--out", str(tmp_path / "beyond"), *SWEEPS,
+                         "--absent-beyond-horizon", "10", "--absent-beyond-classes", "turns", "--no-figures"], capsys)
+    assert rc == 0, err
+    assert "past the horizon (turns)" in text
+    q = json.loads((tmp_path / "beyond" / "labels-report.json").read_text())["quality"]["absent"]
+    assert q["beyond"]["absent"] > 0 and q["beyond"]["wrong"] < 0.05 and q["turn"]["absent"] == 0
+    beyond = [lab for _, labs in read_labels(tmp_path / "beyond" / "labels-index.json") for lab in labs
+              if lab.get("absent")]
+    assert beyond and all(lab["direction"] == "straight" and lab["distance_m"] > 0 for lab in beyond)
     # without the flags nothing is absent
     rc, _, _ = run(["label", *paths[:3], "--out", str(tmp_path / "plain"), *SWEEPS, "--no-figures"], capsys)
     assert rc == 0 and not any("absent" in lab for _, labs in read_labels(tmp_path / "plain" / "labels-index.json")

@@ -42,6 +42,12 @@ def add_arguments(p):
     p.add_argument("--absent-consensus", type=int, default=0, metavar="N",
                    help="known negatives where N drives (the frame's own included) passed and none took a "
                         "direction; assumes the drives cover every branch there (default 0: off)")
+    p.add_argument("--absent-beyond-horizon", type=float, default=0.0, metavar="M",
+                   help="known negatives while the drive's own next turn starts 3 to M metres past "
+                        "--max-distance (the truth does not list it yet); default 0: off")
+    p.add_argument("--absent-beyond-classes", choices=("turn", "turns"), default="turn",
+                   help="with --absent-beyond-horizon: that turn's direction only (turn, default) or both "
+                        "turning directions (turns)")
     p.add_argument("--overlays", type=int, default=6, help="overlay frames to draw (default 6; 0: none)")
     p.add_argument("--no-figures", action="store_true", help="skip the top view and the overlays")
     p.add_argument("--quiet", action="store_true", help="print only warnings and the summary")
@@ -68,8 +74,11 @@ def run(args) -> int:
         raise ValueError(f"--cross-drive-radius must be positive, got {args.cross_drive_radius}")
     if args.absent_consensus == 1 or args.absent_consensus < 0:
         raise ValueError(f"--absent-consensus must be 0 (off) or at least 2 drives, got {args.absent_consensus}")
-    if (args.absent_on_turn != "none" or args.absent_consensus) and args.no_cross_drive:
-        raise ValueError("--absent-on-turn / --absent-consensus need the cross-drive matching: drop --no-cross-drive")
+    if args.absent_beyond_horizon < 0:
+        raise ValueError(f"--absent-beyond-horizon must be 0 (off) or positive, got {args.absent_beyond_horizon}")
+    if (args.absent_on_turn != "none" or args.absent_consensus or args.absent_beyond_horizon) and args.no_cross_drive:
+        raise ValueError("--absent-on-turn / --absent-consensus / --absent-beyond-horizon need the cross-drive "
+                         "matching: drop --no-cross-drive")
     params = LabelParams(
         max_distance=args.max_distance,
         features=replace(FeatureParams(), feature=args.feature, window_m=args.window),
@@ -77,7 +86,9 @@ def run(args) -> int:
                     alpha=args.alpha, gamma=args.gamma, resample_concentrations=args.resample_concentrations),
         straight_below=args.straight_below, min_turn_deg=args.min_turn_deg, path=args.path, seed=args.seed,
         cross_drive=CrossDriveParams(enabled=not args.no_cross_drive, radius_m=args.cross_drive_radius,
-                                     on_turn=args.absent_on_turn, consensus_min_drives=args.absent_consensus))
+                                     on_turn=args.absent_on_turn, consensus_min_drives=args.absent_consensus,
+                                     beyond_horizon_m=args.absent_beyond_horizon,
+                                     beyond_classes=args.absent_beyond_classes))
 
     def log(msg):
         if not args.quiet or msg.startswith("warning"):

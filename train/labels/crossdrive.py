@@ -41,9 +41,10 @@ import numpy as np
 
 from runtime.camera import quat_to_yaw
 from .actions import CLASSES, STRAIGHT
-from .partial import label_one
+from .partial import label_one, next_turn_beyond
 
 ON_TURN = ("none", "opposite", "all")  # CrossDriveParams.on_turn
+BEYOND_CLASSES = ("turn", "turns")     # CrossDriveParams.beyond_classes
 
 
 @dataclass(frozen=True)
@@ -56,10 +57,14 @@ class CrossDriveParams:
     on_turn: str = "none"       # absent on a frame's own turn: "none" | "opposite" (the other turn) | "all"
     consensus_min_drives: int = 0  # > 0: absent where that many drives passed and none took it (0: off)
     absent_margin_m: float = 3.0   # ... here or in the next metres (a branch just past one drive's horizon)
+    beyond_horizon_m: float = 0.0  # > 0: turns absent while this drive's next turn starts this far past the horizon
+    beyond_classes: str = "turn"   # ... "turn": that turn's direction; "turns": both turning directions
 
     def __post_init__(self):
         if self.on_turn not in ON_TURN:
             raise ValueError(f"on_turn must be one of {', '.join(ON_TURN)}, got {self.on_turn!r}")
+        if self.beyond_classes not in BEYOND_CLASSES:
+            raise ValueError(f"beyond_classes must be one of {', '.join(BEYOND_CLASSES)}, got {self.beyond_classes!r}")
 
 
 def _frame_geometry(p, q, valid):
@@ -90,6 +95,25 @@ def _track_at(tracks, t):
         if tr.t[0] <= t <= tr.t[-1]:
             return tr
     return None
+
+
+def _beyond_horizon(lab, tracks, drive, p_f, max_distance: float, params: CrossDriveParams):
+    """Turning directions absent at a frame whose own drive's next turn starts between
+    max_distance + absent_margin_m and max_distance + beyond_horizon_m ahead: the truth lists a
+    branch only from max_distance on, and the margin covers where the segmentation puts the
+    turn's start against the truth's arc start.  Wrong where another branch lies within
+    max_distance that no drive took (measured: docs/labels.md)."""
+    if lab["direction"] != CLASSES[STRAIGHT]:
+        return []
+    track = _track_at(tracks, drive.frame_times[lab["frame"]])
+    if track is None:
+        return []
+    nxt = next_turn_beyond(track, drive.frame_times[lab["frame"]], p_f, max_distance, params.beyond_horizon_m)
+    if nxt is None or nxt[1] < max_distance + params.absent_margin_m:
+        return []
+    if params.beyond_classes == "turns":
+        return [c for c in CLASSES if c != CLASSES[STRAIGHT]]
+    return [CLASSES[nxt[0]]]
 
 
 def complete_across_drives(drives, poses, results, by_drive, max_distance: float,
@@ -146,7 +170,7 @@ def complete_across_drives(drives, poses, results, by_drive, max_distance: float
             if found:
                 res["labels"][i]["extra"] = [e for _, e in sorted(found.values(), key=lambda x: x[1]["direction"])]
                 added += len(found)
-        if params.on_turn != "none" or params.consensus_min_drives > 0:
+        if params.on_turn != "none" or params.consensus_min_drives > 0 or params.beyond_horizon_m > 0:
             # a branch whose entry is just beyond one drive's horizon is just inside truth's: a
             # direction counts as taken here when it was taken anywhere in the next margin metres
             # (measured on the demo campus: 0.7 of the wrong absences were 13-15 m ahead; the 3 m
@@ -154,17 +178,22 @@ def complete_across_drives(drives, poses, results, by_drive, max_distance: float
             s_a = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(pa, axis=0), axis=1))]   # (Fa,) travel, m
             ends = np.searchsorted(s_a, s_a + params.absent_margin_m, side="right")
             for i, lab in enumerate(res["labels"]):
+                source = {}                                                    # absent direction -> source
                 if lab["distance_m"] <= 0.0:   # on its own turn
-                    if params.on_turn == "none":
-                        continue
-                    missing = [c for c in CLASSES if c != lab["direction"]
-                               and (params.on_turn == "all" or c != CLASSES[STRAIGHT])]
-                elif params.consensus_min_drives and voters[i] >= params.consensus_min_drives:
-                    taken = set().union(*seen[i:ends[i]])
-                    missing = [c for c in CLASSES if c not in taken]
+                    if params.on_turn != "none":
+                        source = {c: "turn" for c in CLASSES if c != lab["direction"]
+                                  and (params.on_turn == "all" or c != CLASSES[STRAIGHT])}
                 else:
-                    continue
+                    if params.beyond_horizon_m > 0:
+                        source |= {c: "beyond" for c in _beyond_horizon(lab, by_drive.get(a, []), drives[a],
+                                                                         poses[a][0][lab["frame"]], max_distance, params)}
+                    if params.consensus_min_drives and voters[i] >= params.consensus_min_drives:
+                        taken = set().union(*seen[i:ends[i]])
+                        source |= {c: "consensus" for c in CLASSES if c not in taken}
+                taken_here = {lab["direction"], *(e["direction"] for e in lab.get("extra", []))}
+                missing = [c for c in CLASSES if c in source and c not in taken_here]
                 if missing:
                     lab["absent"] = missing
+                    lab["absent_source"] = {c: source[c] for c in missing}  # in memory only: the label report
                     absent_added += len(missing)
     return added, absent_added

@@ -94,6 +94,25 @@ def label_one(track: TrackLabels, camera, t_f, p_f, q_f, max_distance: float):
              "distance_m": float(np.linalg.norm(target - p_f)), "state": int(track.state[j_now])}, None, detail)
 
 
+def next_turn_beyond(track: TrackLabels, t_f, p_f, max_distance: float, reach_m: float):
+    """(class, straight-line distance m) of the track's first turning sample beyond the horizon,
+    for a frame whose window (max_distance) holds no turn; None when the window has a turn, the
+    track ends first, or no turn starts within max_distance + reach_m of p_f.
+
+    The truth lists a turn only when its arc starts within max_distance: a turn this drive takes
+    just beyond that is a branch the image shows and the truth does not count yet."""
+    j0 = min(int(np.searchsorted(track.t, t_f)), len(track.t) - 1)
+    end, _ = _window_end(track.p, j0, p_f, max_distance)
+    if end is None or (track.cls[j0:end] != STRAIGHT).any():
+        return None
+    end2, _ = _window_end(track.p, end, p_f, max_distance + reach_m)
+    turning = np.nonzero(track.cls[end:end2 if end2 is not None else len(track.t)] != STRAIGHT)[0]
+    if not len(turning):
+        return None
+    k = end + int(turning[0])
+    return int(track.cls[k]), float(np.linalg.norm(track.p[k] - p_f))
+
+
 def label_drive(tracks, camera, frame_times, frame_p, frame_q, frame_valid, max_distance: float):
     """Labels for every frame of one drive: (list of label dicts with frame and t, Counter of reasons).
 

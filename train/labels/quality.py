@@ -126,21 +126,26 @@ def summarise_extras(parts) -> dict:
             "within_cell": float(np.mean(px <= CELL_PX)) if len(px) else float("nan")}
 
 
+ABSENT_SOURCES = ("turn", "consensus", "beyond")  # train/labels/crossdrive.py
+
+
 def absent_quality(labels, truth) -> dict:
     """How right the absent directions (train/labels/crossdrive.py) of one drive are: per
     (frame, direction), whether truth has a visible entry of it there (a wrong negative).
     Split by where the absence came from: the frame on its own turn, or the drives' consensus."""
-    wrong = {"turn": [], "consensus": []}
+    wrong = {s: [] for s in ABSENT_SOURCES}
     for lab in labels:
         names = {a.get("direction") for a in truth[lab["frame"]].get("affordances", []) if a.get("visible", True)}
-        source = "turn" if lab["distance_m"] <= 0.0 else "consensus"
-        wrong[source].extend(a in names for a in lab.get("absent", []))
+        by_source = lab.get("absent_source", {})
+        for a in lab.get("absent", []):
+            source = by_source.get(a, "turn" if lab["distance_m"] <= 0.0 else "consensus")
+            wrong[source].append(a in names)
     return wrong
 
 
 def summarise_absent(parts) -> dict:
     out = {}
-    for source in ("turn", "consensus"):
+    for source in ABSENT_SOURCES:
         w = [x for p in parts for x in p[source]]
         out[source] = {"absent": len(w), "wrong": float(np.mean(w)) if w else float("nan")}
     return out
