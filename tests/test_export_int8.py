@@ -71,6 +71,10 @@ def test_int8_reports_accuracy_and_speed_and_records_them(setup, tmp_path):
     # the gate's number is what `tracenet evaluate` says about the delivered file
     scored = evaluate(out, [drive], tmp_path / "eval", pictures=0, progress=False)
     assert scored["drive"]["complete"]["direction_accuracy"] == pytest.approx(r["int8_direction_accuracy"])
+    # the table by distance to where the truth switches covers every scored entry
+    switch = scored["drive"]["complete"]["by_truth_switch"]
+    assert switch[0]["accuracy_from_here_on"] == pytest.approx(scored["drive"]["complete"]["direction_accuracy"])
+    assert "where the truth switches" in (tmp_path / "eval" / "evaluation.md").read_text()
     prov = parse_layout({p.key: p.value for p in onnx.load(str(out)).metadata_props}).provenance
     assert prov["precision"] == "int8" and prov["quantization"]["calibration_frames"] == 6
     assert prov["quantization"]["eval"]["int8_direction_accuracy"] == pytest.approx(r["int8_direction_accuracy"])

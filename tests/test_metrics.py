@@ -61,3 +61,28 @@ def test_demonstrated_and_inferred_classes_are_scored_apart():
     assert b["right"]["other_accuracy"] == 0.5
     md = demonstration_table_markdown(s.table(), "t")
     assert "| left | 1 / 100.0 | 1 / 1 |" in md
+
+
+def test_errors_are_binned_by_distance_to_where_the_truth_switches():
+    from train.metrics import switch_table_markdown, truth_switch_distance
+
+    # left is listed on frames 4..7 of a drive 0.5 m per frame: switches at 1.75 m and 3.75 m
+    rows = [{"affordances": [{"direction": "straight", "visible": True, "u": 1, "v": 1, "distance_m": 15}]
+             + ([{"direction": "left", "visible": True, "u": 1, "v": 1, "distance_m": 9}] if 4 <= i <= 7 else [])}
+            for i in range(20)]
+    travel = np.arange(20) * 0.5
+    sw = truth_switch_distance(travel, rows, CLASSES)
+    assert np.isinf(sw[:, 0]).all() and np.isinf(sw[:, 2]).all()        # straight / right never switch
+    assert sw[3, 1] == pytest.approx(0.25) and sw[5, 1] == pytest.approx(0.75)
+    assert sw[19, 1] == pytest.approx(9.5 - 3.75) and sw[0, 1] == pytest.approx(1.75)
+    s = CompleteAffordanceScore(CLASSES, stride=16)
+    s.add(rows[3], pred([True, True, False]), sw[3])       # left FP 0.25 m before the switch
+    s.add(rows[19], pred([True, True, False]), sw[19])     # left FP 5.75 m from any switch
+    s.add(rows[0], pred([True, False, False]), sw[0])      # all right, left 1.75 m from the switch
+    t = s.table()["by_truth_switch"]
+    assert [r["entries"] for r in t] == [1, 1, 0, 0, 7]    # the never-switching classes land in the last bin
+    assert t[0]["fp"] == 1 and t[0]["accuracy"] == 0.0 and t[1]["accuracy"] == 1.0
+    assert t[-1]["fp"] == 1 and t[-1]["accuracy"] == pytest.approx(6 / 7)
+    assert t[0]["accuracy_from_here_on"] == pytest.approx(7 / 9) and t[1]["accuracy_from_here_on"] == pytest.approx(7 / 8)
+    assert "| 0–1 | 1 | 0.0 | 1 | 0 |" in switch_table_markdown(s.table(), "t")
+    assert "by_truth_switch" not in CompleteAffordanceScore(CLASSES, 16).table()   # no poses given: no table

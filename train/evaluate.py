@@ -19,7 +19,8 @@ from runtime.decode import decode
 from runtime.drivelog import read_drive
 from runtime.files import atomic_path, atomic_write_text
 from train.metrics import (CompleteAffordanceScore, StandardViewScore, complete_table_markdown,
-                           demonstration_table_markdown, standard_table_markdown, truth_sets)
+                           demonstration_table_markdown, standard_table_markdown, switch_table_markdown,
+                           truth_sets, truth_switch_distance)
 
 # The paper's numbers, for the side-by-side columns (Tables 6, 7 and 1).
 PAPER = {
@@ -87,6 +88,14 @@ def load_predictor(model_path, threads: int = 0):
     return OnnxPredictor(p, threads or 1) if p.endswith(".onnx") else TorchPredictor(p, threads)
 
 
+def travel_m(drive) -> np.ndarray:
+    """(F,) cumulative metres driven at each frame (frames without a pose add nothing)."""
+    p, _, valid = drive.frame_poses()
+    step = np.linalg.norm(np.diff(p[:, :2], axis=0), axis=1)
+    step[~(valid[1:] & valid[:-1]) | ~np.isfinite(step)] = 0.0
+    return np.r_[0.0, np.cumsum(step)]
+
+
 def _group(drive) -> str:
     route = str(drive.meta.get("route", "")).lower()
     return {"demo": "familiar", "test": "unfamiliar"}.get(route, route or drive.name)
@@ -114,11 +123,12 @@ def evaluate(model_path, drive_paths, out_dir, every: int = 1, threshold: float 
             from tqdm import tqdm
 
             it = tqdm(frames, desc=f"evaluate {group}", ncols=90, leave=False)
+        switch = {id(d): truth_switch_distance(travel_m(d), d.truth, predictor.classes) for d in drives}
         for drive, i in it:
             img, row = drive.image(i), drive.truth[i]
             att, dist, _, layout = predictor(img)
             preds = decode(att, dist, layout, threshold)
-            complete.add(row, preds)
+            complete.add(row, preds, switch[id(drive)][i])
             if standard is not None:
                 _standard_view(predictor, img, row, standard, threshold)
             if len(shown) < pictures and i % max(1, len(drive) // pictures) == 0:
@@ -150,6 +160,8 @@ def render_markdown(results: dict) -> str:
                                              f"({r['complete']['frames']} frames)", PAPER.get(group)))
         if "by_demonstration" in r["complete"]:
             parts.append(demonstration_table_markdown(r["complete"], f"Demonstrated vs inferred classes, {group}"))
+        if "by_truth_switch" in r["complete"]:
+            parts.append(switch_table_markdown(r["complete"], f"Errors by distance to where the truth switches, {group}"))
         if "standard_view" in r:
             parts.append(standard_table_markdown(r["standard_view"], f"Standard views, {group}"))
     if "generalisation_gap" in results:

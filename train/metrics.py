@@ -31,6 +31,35 @@ def truth_sets(row: dict, classes):
     return pos, scored, entry
 
 
+SWITCH_BINS_M = (1.0, 2.0, 3.0, 5.0)  # edges of the "distance to where truth switches" table
+
+
+def truth_switch_distance(travel_m, rows, classes) -> np.ndarray:
+    """(F, K) metres of travel from each frame to the nearest place where the truth's listing of
+    that class (a visible entry or not) changes; inf for a class that never changes.
+
+    travel_m (F,): cumulative distance along the drive at every frame; rows: every frame's truth.
+    The truth's cut-offs (a turn listed once its arc starts within 15 m, unlisted once the node is
+    passed) are sharp lines a camera sees only as a gradual change: errors that close to a switch
+    are about where the line is drawn, not whether the branch is seen."""
+    travel = np.asarray(travel_m, float)
+    pos = np.array([truth_sets(r, classes)[0] for r in rows], bool).reshape(len(rows), len(classes))
+    out = np.full(pos.shape, np.inf)
+    for k in range(pos.shape[1]):
+        flips = np.flatnonzero(pos[1:, k] != pos[:-1, k])
+        if not len(flips):
+            continue
+        at = 0.5 * (travel[flips] + travel[flips + 1])                    # (B,) switch positions, sorted
+        j = np.clip(np.searchsorted(at, travel), 1, len(at))               # nearest switch on either side
+        out[:, k] = np.minimum(np.abs(travel - at[j - 1]), np.abs(at[np.minimum(j, len(at) - 1)] - travel))
+    return out
+
+
+def switch_bin(metres: float) -> int:
+    """Index into SWITCH_BINS_M's bins: [0, 1), [1, 2), [2, 3), [3, 5), [5, inf)."""
+    return int(np.searchsorted(SWITCH_BINS_M, metres, side="right"))
+
+
 class CompleteAffordanceScore:
     """Accumulates frames; `table()` gives per-class p / r / acc, direction- and image-level accuracy."""
 
@@ -43,15 +72,20 @@ class CompleteAffordanceScore:
         # (class, demonstrated?) -> [tp, fp, fn, tn]: "demonstrated" = the class is the frame's
         # truth action (what a trajectory can label); the rest is what the net must infer.
         self.split = np.zeros((k, 2, 4), int)
+        # distance to where the truth switches (truth_switch_distance) -> [tp, fp, fn, tn]
+        self.by_switch = np.zeros((len(SWITCH_BINS_M) + 1, 4), int)
 
-    def add(self, row: dict, predictions) -> None:
-        """predictions: list of runtime.decode.Affordance in self.classes order."""
+    def add(self, row: dict, predictions, switch_m=None) -> None:
+        """predictions: list of runtime.decode.Affordance in self.classes order; switch_m (K,):
+        this frame's row of truth_switch_distance, when the drive's poses are known."""
         pos, scored, entry = truth_sets(row, self.classes)
         pred = np.array([p.exists for p in predictions], bool)
         action = row.get("action")
         for c in np.nonzero(scored)[0]:
             cell = 0 if pos[c] and pred[c] else 2 if pos[c] else 1 if pred[c] else 3
             self.split[c, int(self.classes[c] == action), cell] += 1
+            if switch_m is not None:
+                self.by_switch[switch_bin(switch_m[c]), cell] += 1
             if pos[c] and pred[c]:
                 self.tp[c] += 1
                 t, p = entry[c], predictions[c]
@@ -100,7 +134,20 @@ class CompleteAffordanceScore:
             "distance_l1_m": float(np.mean(all_d)) if all_d else float("nan"),
             "frames": self.frames,
             "by_demonstration": self._split_table(ratio),
+            **({"by_truth_switch": self._switch_table(ratio)} if self.by_switch.any() else {}),
         }
+
+    def _switch_table(self, ratio) -> list:
+        """Per distance bin: entries, accuracy, FP, FN; and the accuracy of everything at least
+        that far from a switch (what the score is once the truth's cut-off lines are given room)."""
+        edges = (0.0, *SWITCH_BINS_M, float("inf"))
+        out = []
+        for b, (tp, fp, fn, tn) in enumerate(self.by_switch):
+            far = self.by_switch[b:].sum(axis=0)
+            out.append({"from_m": edges[b], "to_m": edges[b + 1], "entries": int(tp + fp + fn + tn),
+                        "accuracy": ratio(tp + tn, tp + fp + fn + tn), "fp": int(fp), "fn": int(fn),
+                        "accuracy_from_here_on": ratio(far[0] + far[3], far.sum())})
+        return out
 
     def _split_table(self, ratio) -> dict:
         """Per class: recall where it was the demonstrated action; p / r / acc where it was not."""
@@ -122,6 +169,17 @@ def demonstration_table_markdown(t: dict, title: str) -> str:
         lines.append(f"| {name} | {r['demonstrated_n']} / {100 * r['demonstrated_recall']:.1f} | {r['other_n']} / "
                      f"{r['other_positives']} | {100 * r['other_precision']:.1f} | {100 * r['other_recall']:.1f} | "
                      f"{100 * r['other_accuracy']:.1f} |")
+    return "\n".join(lines) + "\n"
+
+
+def switch_table_markdown(t: dict, title: str) -> str:
+    """Errors by how far (metres of travel) the frame is from where the truth's listing switches."""
+    lines = [f"**{title}**", "", "| metres from a switch | entries | acc % | FP | FN | acc % of entries this far or farther |",
+             "|---|---|---|---|---|---|"]
+    for r in t["by_truth_switch"]:
+        span = f"{r['from_m']:g}–{r['to_m']:g}" if np.isfinite(r["to_m"]) else f"≥ {r['from_m']:g} (or never)"
+        lines.append(f"| {span} | {r['entries']} | {100 * r['accuracy']:.1f} | {r['fp']} | {r['fn']} | "
+                     f"{100 * r['accuracy_from_here_on']:.1f} |")
     return "\n".join(lines) + "\n"
 
 
