@@ -32,6 +32,24 @@ def test_multilabel_hand_computed():
     assert f.grad[0, 2] == pytest.approx(1 / (1 + math.exp(-0.5)), abs=1e-6)
 
 
+def test_multilabel_pos_weight_scales_the_positive_terms_only():
+    f = t([[2.0, -1.0, 0.5]])
+    y = t([[1, 0, -1]])
+    expect = 3.0 * math.log(1 + math.exp(-2.0)) + math.log(1 + math.exp(0.5))
+    assert float(multilabel_loss(f, y, pos_weight=3.0)) == pytest.approx(expect, abs=1e-6)
+    # the optimum of w sp(-f) + sp(f) (one entry seen as positive w/(w+1) of the time) is f = log w
+    g = t([[0.0, 0.0, 0.0]], grad=True)
+    for _ in range(500):
+        loss = multilabel_loss(g, t([[1, 0, 0]]), 3.0) + multilabel_loss(g, t([[-1, 0, 0]]))
+        loss.backward()
+        with torch.no_grad():
+            g -= 0.5 * g.grad
+            g.grad.zero_()
+    assert float(g[0, 0].detach()) == pytest.approx(math.log(3.0), abs=1e-3)
+    with pytest.raises(ValueError, match="pos_weight"):
+        TraceNetLoss(pos_weight=0.0)
+
+
 def test_multilabel_averages_over_supervised_views_only():
     f = t([[2.0, -1.0, 0.5], [9.0, 9.0, 9.0], [0.0, 3.0, 0.0]])
     y = t([[1, 0, -1], [0, 0, 0], [0, -1, 0]])

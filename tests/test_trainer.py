@@ -164,12 +164,13 @@ def test_frozen_blocks_do_not_change(tmp_path):
 
 
 def test_zone_negatives_and_pu_prior_train_and_are_recorded(tmp_path):
-    """The two opt-in supervisions run end to end, change the weights, and land in the checkpoint."""
+    """The opt-in supervisions run end to end, change the weights, and land in the checkpoint."""
     plain = train(cfg(tmp_path, "plain", epochs=1), progress=False)
-    extra = train(cfg(tmp_path, "extra", epochs=1, zone_negatives=True, pu_prior=0.3), progress=False)
+    extra = train(cfg(tmp_path, "extra", epochs=1, zone_negatives=True, pu_prior=0.3, ml_pos_weight=2.0),
+                  progress=False)
     p = read_payload(extra)
     assert p["extra"]["train_config"]["zone_negatives"] is True
-    assert p["extra"]["train_config"]["pu_prior"] == 0.3
+    assert p["extra"]["train_config"]["pu_prior"] == 0.3 and p["extra"]["train_config"]["ml_pos_weight"] == 2.0
     rows = list(csv.DictReader(open(tmp_path / "extra" / "metrics.csv")))
     assert float(rows[0]["loss_ml"]) > 0
     a, b = weights(plain), weights(extra)
@@ -197,3 +198,11 @@ def test_cli_rejects_an_unknown_photometric_mode(tmp_path):
                         "--photometric-norm", "histogram"], capture_output=True, text=True, timeout=300)
     assert r.returncode == 1 and r.stderr.startswith("error: --photometric-norm 'histogram'"), r.stderr
     assert "Traceback" not in r.stderr and not (tmp_path / "o").exists()
+
+
+def test_cli_rejects_a_non_positive_pos_weight(tmp_path):
+    index = make_labelled_drives(tmp_path)
+    r = subprocess.run([sys.executable, "-m", "tracenet.cli", "train", str(index), "--out", str(tmp_path / "o"),
+                        "--ml-pos-weight", "0"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 1 and r.stderr.startswith("error: --ml-pos-weight must be positive"), r.stderr
+    assert not (tmp_path / "o").exists()

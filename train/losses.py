@@ -26,10 +26,16 @@ import torch
 import torch.nn.functional as F
 
 
-def multilabel_loss(logits, y):
-    """logits (N, K) (global-max-pooled attention), y (N, K) in {1, 0, -1} -> scalar or None."""
+def multilabel_loss(logits, y, pos_weight: float = 1.0):
+    """logits (N, K) (global-max-pooled attention), y (N, K) in {1, 0, -1} -> scalar or None.
+
+    pos_weight scales the positive entries' terms (BCE's pos_weight): known negatives beside the
+    paper's partial ones lower every logit, and a weight w moves the calibrated operating point
+    the way a threshold p' = p / (p + w (1 - p)) would, while the decoder keeps its 0.9."""
     y = y.to(logits.dtype)
     known = y.abs()                                      # (N, K) 1 where supervised
+    if pos_weight != 1.0:
+        known = known * torch.where(y > 0, pos_weight, 1.0)
     views = known.amax(dim=1) > 0                        # (N,) views with any ml supervision
     if not bool(views.any()):
         return None
@@ -142,9 +148,13 @@ class TraceNetLoss:
     branches: which of "ml", "distance", "top1" train (the paper's ablations T / T+M / T+M+D
     are ("top1",), ("top1", "ml"), ("top1", "ml", "distance"))."""
 
-    def __init__(self, branches=("ml", "distance", "top1"), momentum: float = 0.99, pu_prior: float = 0.0):
+    def __init__(self, branches=("ml", "distance", "top1"), momentum: float = 0.99, pu_prior: float = 0.0,
+                 pos_weight: float = 1.0):
         if not 0.0 <= pu_prior < 1.0:
             raise ValueError(f"pu_prior {pu_prior}: must lie in [0, 1)")
+        if not pos_weight > 0:
+            raise ValueError(f"pos_weight {pos_weight}: must be positive")
+        self.pos_weight = float(pos_weight)
         self.branches = tuple(branches)
         self.pu_prior = float(pu_prior)
         self.balancer = LossBalancer(self.branches, momentum)
@@ -154,7 +164,7 @@ class TraceNetLoss:
         top1 (N,).  -> (total or None, {name: float or None} raw parts, weights)."""
         parts = {}
         if "ml" in self.branches:
-            parts["ml"] = multilabel_loss(outputs["ml"], targets["ml"])
+            parts["ml"] = multilabel_loss(outputs["ml"], targets["ml"], self.pos_weight)
             if "out_cls" in targets and "attention" in outputs:
                 out = outside_zone_loss(outputs["attention"], targets["out_mask"], targets["out_cls"])
                 if out is not None:

@@ -52,6 +52,7 @@ class TrainConfig:
     zone_margin: float = 16.0        # ... pixels the zone grows by before that (edge cells stay unknown)
     oracle: bool = False             # upper bound only: unknown ml entries filled from truth.jsonl
     pu_prior: float = 0.0            # > 0: nnPU risk on the unknown multi-label entries (losses.pu_risk)
+    ml_pos_weight: float = 1.0       # multi-label positives weigh this much (losses.multilabel_loss)
     augment: str = "light"           # train.augment preset: none / light / strong
     val_fraction: float = 0.1        # labelled frames held out (by contiguous blocks) for validation
     threads: int = 0                 # torch intra-op threads (0: leave torch's default)
@@ -235,7 +236,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path
     sampler = ViewSampler(store, train_ex, mcfg.view_size, tuple(cfg.views), True, cfg.class_balanced,
                           augmenter, mcfg.mean, mcfg.std, zone_neg, mcfg.safe_zone_hw, cfg.oracle,
                           frame_stats=mcfg.photometric_norm != "none")
-    loss_fn = TraceNetLoss(cfg.branch_names(), pu_prior=cfg.pu_prior)
+    loss_fn = TraceNetLoss(cfg.branch_names(), pu_prior=cfg.pu_prior, pos_weight=cfg.ml_pos_weight)
     # Before the optimiser exists, so its state lives where the weights do.
     # channels_last: oneDNN's depthwise convolutions are ~1.6x faster than NCHW on CPU,
     # forward and backward (measured on this machine; docs/benchmarks.md).

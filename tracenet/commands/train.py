@@ -31,6 +31,9 @@ def add_arguments(p):
                    help="upper bound for comparisons: fill the unknown classes from the drives' truth.jsonl")
     p.add_argument("--pu-prior", type=float, default=0.0,
                    help="> 0: treat unknown classes as positive-unlabelled with this prior (nnPU); 0: the paper's loss")
+    p.add_argument("--ml-pos-weight", type=float, default=1.0, metavar="W",
+                   help="weight of the multi-label positives against the negatives (default 1: the paper's "
+                        "loss); > 1 restores recall at the 0.9 threshold when labels carry absent directions")
     p.add_argument("--straight-keep", type=float, default=1 / 6, help="fraction of straight frames kept")
     p.add_argument("--no-balance", action="store_true", help="sample frames uniformly, not class-balanced")
     p.add_argument("--threads", type=int, default=0, help="torch threads (default: torch's choice)")
@@ -61,6 +64,8 @@ def run(args) -> int:
         raise ValueError(f"--photometric-norm '{args.photometric_norm}': use {', '.join(PHOTOMETRIC_MODES)}")
     if not set(args.views) <= set("SPN") or not args.views:
         raise ValueError(f"--views '{args.views}': use letters from S, P, N")
+    if not args.ml_pos_weight > 0:
+        raise ValueError(f"--ml-pos-weight must be positive, got {args.ml_pos_weight}")
     if args.ema and not 0.0 < args.ema < 1.0:
         raise ValueError(f"--ema must be in (0, 1) (or 0: off), got {args.ema}")
     pretrained = None if args.pretrained in (None, "none") else args.pretrained
@@ -71,6 +76,7 @@ def run(args) -> int:
                       class_balanced=not args.no_balance, views=args.views, branches=args.branches,
                       augment=args.augment, threads=args.threads, hold_out=tuple(args.hold_out),
                       freeze_blocks=args.freeze_blocks, pu_prior=args.pu_prior,
+                      ml_pos_weight=args.ml_pos_weight,
                       zone_negatives=args.zone_negatives, ema_decay=args.ema,
                       oracle=args.oracle_truth, model=model)
     cfg.branch_names()
