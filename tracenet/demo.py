@@ -52,13 +52,17 @@ def plan(out: Path, small: bool, seed: int = 0) -> list:
     return [
         Stage("campus", sim, [campus / "world.json", Path(test) / "truth.jsonl",
                               *[Path(a) / "truth.jsonl" for a in alts]]),
-        Stage("labels", ["label", *demos, *alts, "--out", str(labels), "--seed", str(seed)],
+        # known negatives on the robot's own turn and just past the horizon, with the positives
+        # weighed back to the 0.9 operating point (docs/benchmarks.md, "Where the truth switches")
+        Stage("labels", ["label", *demos, *alts, "--out", str(labels), "--seed", str(seed),
+                         "--absent-on-turn", "opposite", "--absent-beyond-horizon", "10",
+                         "--absent-beyond-classes", "turns"],
               [labels / "labels-index.json"]),
         Stage("train", ["train", str(labels), "--out", str(traind), "--hold-out", held_out, "--epochs",
                         str(epochs), "--steps", str(steps), "--seed", str(seed), "--quiet", "--lr", "5e-4",
                         "--backbone", "efficientnet_lite0", "--pretrained", "imagenet", "--freeze-blocks", "3",
                         "--trunk-blocks", "10", "--augment", "strong", "--zone-negatives",
-                        "--photometric-norm", "standardise"],
+                        "--photometric-norm", "standardise", "--ml-pos-weight", "2"],
               [traind / "last.pt"]),
         Stage("export", ["export", str(traind / "last.pt"), "--out", str(model)], [model]),
         Stage("evaluate", ["evaluate", str(traind / "last.pt"), demos[-1], test, "--out", str(out / "eval"),
