@@ -19,8 +19,9 @@ classes no drive demonstrated at a place stay unknown, as in the paper (unless t
 source below is asked for); extras only move labels between drives, with the geometry of the place.  Training uses extras as located positives
 (train/dataset.py: +1 in views that contain their safe zone, -1 in views disjoint from it).
 
-Absent directions: the same matches also say where a direction is *not* drivable, written as
-`absent` (a known negative, -1 in every view of the frame), from two opt-in sources:
+Absent directions: the same matches (and the frame's own track) also say where a direction is
+*not* drivable, written as `absent` (a known negative, -1 in every view of the frame), from
+three opt-in sources:
   * on the frame's own turn (distance 0), `on_turn`: "opposite" marks the other turning
     direction absent (in a right turn nothing goes left); "all" marks straight too (truth's
     definition as well, but measured: it taught the net "no straight" in images that show a road
@@ -30,8 +31,15 @@ Absent directions: the same matches also say where a direction is *not* drivable
     `absent_margin_m`, c is absent.  This assumes the drives together cover every branch of the
     places they share; five passes of one route do not, and even the demo's alternative routes
     leave branches undriven (measured: 18 % of these absences are wrong, and training on them
-    cut the turning recall from ~80 to 19-35 %).
-Measurements: docs/labels.md and docs/benchmarks.md, "Known negatives from trajectories".
+    cut the turning recall from ~80 to 19-35 %);
+  * beyond the horizon, `beyond_horizon_m` > 0: on a straight frame whose own drive's next turn
+    starts between max_distance + absent_margin_m and max_distance + beyond_horizon_m ahead,
+    that turn's direction ("turn") or both turning directions ("turns"), unless an extra names
+    one: the truth lists a turn only once its arc starts within max_distance (measured: 0.1 /
+    0.7 % wrong).
+A direction an extra names at the frame is never absent there.
+Measurements: docs/labels.md and docs/benchmarks.md, "Known negatives from trajectories" and
+"Where the truth switches".
 """
 from __future__ import annotations
 
