@@ -45,7 +45,7 @@ def add_arguments(p):
     p.add_argument("--absent-beyond-horizon", type=float, default=0.0, metavar="M",
                    help="known negatives while the drive's own next turn starts 3 to M metres past "
                         "--max-distance (the truth does not list it yet); default 0: off")
-    p.add_argument("--absent-beyond-classes", choices=("turn", "turns"), default="turn",
+    p.add_argument("--absent-beyond-classes", choices=("turn", "turns"), default="turn",  # crossdrive.BEYOND_CLASSES
                    help="with --absent-beyond-horizon: that turn's direction only (turn, default) or both "
                         "turning directions (turns)")
     p.add_argument("--overlays", type=int, default=6, help="overlay frames to draw (default 6; 0: none)")

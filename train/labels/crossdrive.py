@@ -68,6 +68,11 @@ class CrossDriveParams:
     beyond_horizon_m: float = 0.0  # > 0: turns absent while this drive's next turn starts this far past the horizon
     beyond_classes: str = "turn"   # ... "turn": that turn's direction; "turns": both turning directions
 
+    @property
+    def absent_enabled(self) -> bool:
+        """Whether any absent source is asked for."""
+        return self.on_turn != "none" or self.consensus_min_drives > 0 or self.beyond_horizon_m > 0
+
     def __post_init__(self):
         if self.on_turn not in ON_TURN:
             raise ValueError(f"on_turn must be one of {', '.join(ON_TURN)}, got {self.on_turn!r}")
@@ -178,7 +183,7 @@ def complete_across_drives(drives, poses, results, by_drive, max_distance: float
             if found:
                 res["labels"][i]["extra"] = [e for _, e in sorted(found.values(), key=lambda x: x[1]["direction"])]
                 added += len(found)
-        if params.on_turn != "none" or params.consensus_min_drives > 0 or params.beyond_horizon_m > 0:
+        if params.absent_enabled:
             # a branch whose entry is just beyond one drive's horizon is just inside truth's: a
             # direction counts as taken here when it was taken anywhere in the next margin metres
             # (measured on the demo campus: 0.7 of the wrong absences were 13-15 m ahead; the 3 m

@@ -228,7 +228,7 @@ def label_drives(drive_paths, out_dir, params: LabelParams = LabelParams(), log=
                       f"centre median {extras_summary['px_median']:.1f} px, "
                       f"{100 * extras_summary['within_cell']:.1f}% within 16 px")
     cd = params.cross_drive
-    if cd.enabled and (cd.on_turn != "none" or cd.consensus_min_drives > 0 or cd.beyond_horizon_m > 0):
+    if cd.enabled and cd.absent_enabled:
         sources = ([f"on the frame's own turn ({cd.on_turn})"] if cd.on_turn != "none" else []) + \
             ([f"no drive of >= {cd.consensus_min_drives} took it"] if cd.consensus_min_drives else []) + \
             ([f"next turn {cd.absent_margin_m:g}-{cd.beyond_horizon_m:g} m past the horizon ({cd.beyond_classes})"]
