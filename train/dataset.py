@@ -8,8 +8,9 @@ appearance augmentation to the view.  A frame may also carry extras: directions 
 took at the same place (train/labels/crossdrive.py), located by their own attention centres;
 a view gets +1 / -1 / unknown for each of them from where its safe zone lies (`zone_target`),
 the same rule the paper's positive and negative views apply to the assigned class.  A frame may
-also list absent directions (the frame is on its own turn, or no drive took them there:
-`tracenet label --absent-on-turn` / `--absent-consensus`): those are -1 in every view of the frame.
+also list absent directions (the frame is on its own turn, no drive took them there, or its own
+next turn is just beyond the horizon: `tracenet label --absent-on-turn` / `--absent-consensus` /
+`--absent-beyond-horizon`): those are -1 in every view of the frame.
 """
 from __future__ import annotations
 

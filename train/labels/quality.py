@@ -132,7 +132,9 @@ ABSENT_SOURCES = ("turn", "consensus", "beyond")  # train/labels/crossdrive.py
 def absent_quality(labels, truth) -> dict:
     """How right the absent directions (train/labels/crossdrive.py) of one drive are: per
     (frame, direction), whether truth has a visible entry of it there (a wrong negative).
-    Split by where the absence came from: the frame on its own turn, or the drives' consensus."""
+    Split by where the absence came from (ABSENT_SOURCES), as complete_across_drives recorded it
+    in `absent_source`; labels without that record count as "turn" on their own turn, else
+    "consensus" (the only sources before the beyond-horizon one)."""
     wrong = {s: [] for s in ABSENT_SOURCES}
     for lab in labels:
         names = {a.get("direction") for a in truth[lab["frame"]].get("affordances", []) if a.get("visible", True)}
