@@ -194,3 +194,21 @@ def test_outside_zone_loss_hand_computed():
     assert g[0, 1, 0, 0] > 0 and g[0, 1].abs().sum() == g[0, 1, 0, 0]  # only the masked argmax moves
     assert g[1].abs().sum() == 0
     assert outside_zone_loss(att, mask, torch.tensor([-1, -1])) is None
+
+
+def test_whole_frames_join_the_multilabel_mean_as_more_views():
+    """TraceNetLoss(full=...): the whole frames' logits are averaged with the views' in the
+    multi-label loss; the other branches see the views only."""
+    from train.losses import TraceNetLoss
+
+    views = {"ml": torch.tensor([[2.0, -1.0, 0.0]]), "distance": torch.zeros(1, 3, 1, 1),
+             "top1": torch.zeros(1, 3)}
+    targets = {"ml": torch.tensor([[1.0, 0.0, 0.0]]), "dist": torch.zeros(1, 3),
+               "dist_mask": torch.zeros(1, 3), "top1": torch.tensor([0])}
+    full = (torch.tensor([[0.5, 3.0, -2.0]]), torch.tensor([[1.0, -1.0, 0.0]]))
+    _, parts, _ = TraceNetLoss(("ml",))(views, targets, full)
+    sp = lambda z: math.log1p(math.exp(z))
+    expected = (sp(-2.0) + (sp(-0.5) + sp(3.0))) / 2           # two supervised rows, one each
+    assert parts["ml"] == pytest.approx(expected, rel=1e-6)
+    _, alone, _ = TraceNetLoss(("ml",))(views, targets)
+    assert alone["ml"] == pytest.approx(sp(-2.0), rel=1e-6)

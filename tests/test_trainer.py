@@ -177,6 +177,21 @@ def test_zone_negatives_and_pu_prior_train_and_are_recorded(tmp_path):
     assert any(not torch.equal(a[k], b[k]) for k in a if k.startswith("attention."))
 
 
+def test_whole_frames_train_beside_the_views_and_are_recorded(tmp_path, monkeypatch):
+    """--full-frames: whole frames join each step's multi-label loss, move the weights, land in
+    the checkpoint; under torchrun (WORLD_SIZE > 1) the option is refused before anything starts."""
+    plain = train(cfg(tmp_path, "plain", epochs=1), progress=False)
+    whole = train(cfg(tmp_path, "whole", epochs=1, full_frames=2, model={**TINY, "photometric_norm": "standardise"}),
+                  progress=False)
+    assert read_payload(whole)["extra"]["train_config"]["full_frames"] == 2
+    a, b = weights(plain), weights(whole)
+    assert any(not torch.equal(a[k], b[k]) for k in a if k.startswith("attention."))
+    monkeypatch.setenv("WORLD_SIZE", "2")
+    with pytest.raises(ValueError, match="--full-frames runs in one process only"):
+        train(cfg(tmp_path, "ddp", full_frames=1), progress=False)
+    assert not (tmp_path / "ddp").exists()
+
+
 def test_photometric_norm_trains_with_frame_statistics_and_is_recorded(tmp_path):
     """--photometric-norm: the sampler hands the model frame statistics, validation gives them
     too, and the checkpoint rebuilds a model that normalises."""
@@ -205,4 +220,12 @@ def test_cli_rejects_a_non_positive_pos_weight(tmp_path):
     r = subprocess.run([sys.executable, "-m", "tracenet.cli", "train", str(index), "--out", str(tmp_path / "o"),
                         "--ml-pos-weight", "0"], capture_output=True, text=True, timeout=300)
     assert r.returncode == 1 and r.stderr.startswith("error: --ml-pos-weight must be positive"), r.stderr
+    assert not (tmp_path / "o").exists()
+
+
+def test_cli_rejects_a_negative_full_frames(tmp_path):
+    index = make_labelled_drives(tmp_path)
+    r = subprocess.run([sys.executable, "-m", "tracenet.cli", "train", str(index), "--out", str(tmp_path / "o"),
+                        "--full-frames", "-1"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 1 and r.stderr.startswith("error: --full-frames must be >= 0"), r.stderr
     assert not (tmp_path / "o").exists()

@@ -284,3 +284,33 @@ def test_zone_mask_names_the_assigned_class_even_with_other_positives():
     v.targets["ml"][CLASSES.index("straight")] = 1.0  # what oracle_targets may add
     t = stack_targets([v], [np.ones((14, 14), bool)])
     assert int(t["out_cls"][0]) == CLASSES.index("left")
+
+
+def test_whole_frames_carry_the_frame_level_directions_and_follow_the_mirror():
+    """ViewSampler.full_batch: the full image, +1 for the assigned class and the extras, -1 for
+    the absent directions, the rest unknown; a mirrored frame swaps left and right and its pixels."""
+    from train.dataset import Example, ViewSampler
+
+    img = np.zeros((314, 628, 3), np.uint8)
+    img[:, :314] = 200  # bright left half: tells a mirrored frame apart
+
+    class Store:
+        def image(self, d, f):
+            return img
+
+    straight, left, right = (CLASSES.index(c) for c in ("straight", "left", "right"))
+    ex = Example(0, 0, PartialLabel(straight, 300.0, 140.0, 15.0),
+                 extras=(PartialLabel(left, 120.0, 160.0, 9.0),), absent=(right,))
+    x, y = ViewSampler(Store(), [ex], 224, mirror=False).full_batch(np.random.default_rng(0), 3)
+    assert tuple(x.shape) == (3, 3, 314, 628) and tuple(y.shape) == (3, 3)
+    assert y.tolist() == [[1.0, 1.0, -1.0]] * 3
+    x, y = ViewSampler(Store(), [ex], 224, mirror=True).full_batch(np.random.default_rng(1), 40)
+    mirrored = (y[:, left] == -1).numpy()
+    assert 0 < mirrored.sum() < 40
+    assert (y[mirrored].numpy() == [1.0, -1.0, 1.0]).all() and (y[~mirrored].numpy() == [1.0, 1.0, -1.0]).all()
+    bright_left = (x[:, 0, :, :314].mean(axis=(1, 2)) > x[:, 0, :, 314:].mean(axis=(1, 2))).numpy()
+    assert (bright_left == ~mirrored).all()   # the pixels were mirrored with the labels
+    # unknown stays unknown: a frame with neither extras nor absences supervises its own class only
+    _, y = ViewSampler(Store(), [Example(0, 0, PartialLabel(left, 100.0, 150.0, 0.0))], 224,
+                       mirror=False).full_batch(np.random.default_rng(0), 2)
+    assert y.tolist() == [[0.0, 1.0, 0.0]] * 2

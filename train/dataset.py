@@ -220,3 +220,30 @@ class ViewSampler:
             stacked["frame_stats"] = np.stack(stats)  # (N, 2, 3)
         targets = {k: torch.from_numpy(v) for k, v in stacked.items()}
         return to_tensor(crops, self.mean, self.std), targets, [v.kind for v in views]
+
+    def full_batch(self, rng, n: int):
+        """n whole frames with their frame-level multi-label targets (TrainConfig.full_frames).
+
+        A view cannot say what the whole image says: its global max sees only the view, while the
+        decoder's runs over the full frame, where a road seen from the middle of the robot's own
+        turn fires a direction the label calls absent (docs/benchmarks.md, "Whole frames").  Here
+        the max runs where the decoder's does.  Targets (N, K): +1 for the assigned class and the
+        extras (a whole frame contains every safe zone), -1 for the absent directions, 0
+        (unknown) for the rest.  Photometric augmentation only, as for a standard view; no frame
+        statistics: a whole frame is normalised with its own, as at run time.
+        -> (x (N, 3, H, W), ml targets (N, K))."""
+        frames, ml = [], np.zeros((n, len(CLASSES)), np.float32)
+        for i in range(n):
+            ex = self._draw_example(rng)
+            img = self.store.image(ex.drive, ex.frame)
+            own, located, absent = ex.label.cls, [e.cls for e in ex.extras], list(ex.absent)
+            if self.mirror and rng.random() < 0.5:
+                img, own = mirror_image(img), mirror_class(own)
+                located, absent = [mirror_class(k) for k in located], [mirror_class(k) for k in absent]
+            ml[i, absent] = -1.0
+            ml[i, [own, *located]] = 1.0   # (crossdrive never lists a located direction as absent)
+            if self.augmenter_fixed is not None:
+                params = self.augmenter_fixed.sample(rng, img.shape)
+                img, _ = self.augmenter_fixed.apply(np.ascontiguousarray(img), params)
+            frames.append(np.ascontiguousarray(img))
+        return to_tensor(frames, self.mean, self.std), torch.from_numpy(ml)

@@ -159,12 +159,17 @@ class TraceNetLoss:
         self.pu_prior = float(pu_prior)
         self.balancer = LossBalancer(self.branches, momentum)
 
-    def __call__(self, outputs: dict, targets: dict):
+    def __call__(self, outputs: dict, targets: dict, full=None):
         """outputs: TraceNet.forward on views; targets: tensors ml / dist / dist_mask (N, K),
-        top1 (N,).  -> (total or None, {name: float or None} raw parts, weights)."""
+        top1 (N,); full: None, or (ml logits (F, K), ml targets (F, K)) of whole frames
+        (ViewSampler.full_batch), averaged into the multi-label loss as F more views.
+        -> (total or None, {name: float or None} raw parts, weights)."""
         parts = {}
         if "ml" in self.branches:
-            parts["ml"] = multilabel_loss(outputs["ml"], targets["ml"], self.pos_weight)
+            logits, y = outputs["ml"], targets["ml"]
+            if full is not None:
+                logits, y = torch.cat([logits, full[0]]), torch.cat([y.to(full[1].dtype), full[1]])  # (N + F, K)
+            parts["ml"] = multilabel_loss(logits, y, self.pos_weight)
             if "out_cls" in targets and "attention" in outputs:
                 out = outside_zone_loss(outputs["attention"], targets["out_mask"], targets["out_cls"])
                 if out is not None:

@@ -53,6 +53,7 @@ class TrainConfig:
     oracle: bool = False             # upper bound only: unknown ml entries filled from truth.jsonl
     pu_prior: float = 0.0            # > 0: nnPU risk on the unknown multi-label entries (losses.pu_risk)
     ml_pos_weight: float = 1.0       # multi-label positives weigh this much (losses.multilabel_loss)
+    full_frames: int = 0             # whole frames per step beside the views, multi-label only (ViewSampler.full_batch)
     augment: str = "light"           # train.augment preset: none / light / strong
     val_fraction: float = 0.1        # labelled frames held out (by contiguous blocks) for validation
     threads: int = 0                 # torch intra-op threads (0: leave torch's default)
@@ -187,6 +188,10 @@ def _plot_curves(csv_path, png_path):
 
 def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path:
     world, rank = _dist_info()
+    if world > 1 and cfg.full_frames:
+        # two forward passes per step (views, whole frames) before one backward: not what
+        # DistributedDataParallel's gradient hooks expect
+        raise ValueError("--full-frames runs in one process only, not under torchrun")
     if world > 1 and not torch.distributed.is_initialized():
         backend = "nccl" if torch.cuda.is_available() else "gloo"
         torch.distributed.init_process_group(backend)
@@ -265,7 +270,8 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path
               f"{len(train_ex)} labelled frames {sampler.class_counts()} "
               f"({sum(1 for e in train_ex if e.extras)} with extras from other drives, "
               f"{sum(1 for e in train_ex if e.absent)} with absent directions), {len(val_ex)} held out; "
-              f"{cfg.epochs} epochs x {cfg.steps_per_epoch} steps x {cfg.batch_size} views x {world} process(es)")
+              f"{cfg.epochs} epochs x {cfg.steps_per_epoch} steps x {cfg.batch_size} views"
+              + (f" + {cfg.full_frames} whole frames" if cfg.full_frames else "") + f" x {world} process(es)")
         atomic_write_text(out / "train-config.json", json.dumps(asdict(cfg), indent=2))
     csv_path = out / "metrics.csv"
     fields = ["epoch", "step", "seconds", "lr", "loss_ml", "loss_distance", "loss_top1", "val_top1", "val_ml_recall"]
@@ -294,7 +300,12 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path
             x = x.to(device).contiguous(memory_format=torch.channels_last)
             targets = {k: v.to(device) for k, v in targets.items()}
             stats = targets.pop("frame_stats", None)  # (N, 2, 3) with photometric normalisation
-            total, parts, _ = loss_fn(ddp(x, stats), targets)
+            full = None
+            if cfg.full_frames:
+                xf, yf = sampler.full_batch(rng, cfg.full_frames)   # (F, 3, H, W), (F, K)
+                xf = xf.to(device).contiguous(memory_format=torch.channels_last)
+                full = (ddp(xf)["ml"], yf.to(device))
+            total, parts, _ = loss_fn(ddp(x, stats), targets, full)
             opt.zero_grad(set_to_none=True)
             total.backward()
             opt.step()

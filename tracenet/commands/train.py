@@ -34,6 +34,9 @@ def add_arguments(p):
     p.add_argument("--ml-pos-weight", type=float, default=1.0, metavar="W",
                    help="weight of the multi-label positives against the negatives (default 1: the paper's "
                         "loss); > 1 restores recall at the 0.9 threshold when labels carry absent directions")
+    p.add_argument("--full-frames", type=int, default=0, metavar="N",
+                   help="also N whole frames per step, trained on their frame-level directions (the "
+                        "decoder's max over the full image); default 0: views only, as the paper")
     p.add_argument("--straight-keep", type=float, default=1 / 6, help="fraction of straight frames kept")
     p.add_argument("--no-balance", action="store_true", help="sample frames uniformly, not class-balanced")
     p.add_argument("--threads", type=int, default=0, help="torch threads (default: torch's choice)")
@@ -66,6 +69,8 @@ def run(args) -> int:
         raise ValueError(f"--views '{args.views}': use letters from S, P, N")
     if not args.ml_pos_weight > 0:
         raise ValueError(f"--ml-pos-weight must be positive, got {args.ml_pos_weight}")
+    if args.full_frames < 0:
+        raise ValueError(f"--full-frames must be >= 0, got {args.full_frames}")
     if args.ema and not 0.0 < args.ema < 1.0:
         raise ValueError(f"--ema must be in (0, 1) (or 0: off), got {args.ema}")
     pretrained = None if args.pretrained in (None, "none") else args.pretrained
@@ -76,7 +81,7 @@ def run(args) -> int:
                       class_balanced=not args.no_balance, views=args.views, branches=args.branches,
                       augment=args.augment, threads=args.threads, hold_out=tuple(args.hold_out),
                       freeze_blocks=args.freeze_blocks, pu_prior=args.pu_prior,
-                      ml_pos_weight=args.ml_pos_weight,
+                      ml_pos_weight=args.ml_pos_weight, full_frames=args.full_frames,
                       zone_negatives=args.zone_negatives, ema_decay=args.ema,
                       oracle=args.oracle_truth, model=model)
     cfg.branch_names()
