@@ -164,7 +164,12 @@ def _crop_compare(sess, layout, model, hw, margin, atol, seed):
         ci, fi = c[:, :, margin:, margin:], f[:, :, i0 + margin:, j0 + margin:]
         counts.append(ci.shape[2] * ci.shape[3])
         if ci.size:
-            d = float(np.abs(ci - fi).max())
+            diff = ci - fi
+            if name == "attention" and model.context is not None:
+                # the per-image context term (heads.ContextHead) is one constant per class and
+                # input: the maps must agree up to it
+                diff = diff - diff.mean(axis=(2, 3), keepdims=True)
+            d = float(np.abs(diff).max())
             worst = max(worst, d)
             if not d <= atol:
                 raise ExportCheckError(f"sliding window at {hw[0]}x{hw[1]}: {name} of the crop at ({x0}, {y0}) differs "

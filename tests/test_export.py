@@ -139,6 +139,25 @@ def test_the_runtime_session_matches_torch_at_every_size(exported, net):
     assert len(sess.infer(verify.probe_frame((314, 628)))) == 3
 
 
+def test_global_context_exports_and_matches_torch_at_every_size(tmp_path):
+    """The per-image context term is one GlobalAveragePool / ReduceMean and a 1x1 conv in the
+    graph, computed on whatever size the robot feeds: ONNX Runtime matches torch at each."""
+    ckpt = tiny_checkpoint(tmp_path / "ctx.pt", global_context=True)
+    net = load_checkpoint(ckpt)[0]
+    torch.nn.init.normal_(net.context.net.weight, 0.0, 0.5)
+    save_checkpoint(ckpt, net, net.cfg, epoch=2, extra={"train_config": {}, "val": {}})
+    out = tmp_path / "ctx.onnx"
+    export_checkpoint(ckpt, out, (314, 628), log=lambda line: None)
+    sess = ModelSession(out, threads=1, warmup_runs=1)
+    assert sess.layout.provenance["global_context"] is True
+    for h, w in SIZES:
+        img = verify.probe_frame((h, w), seed=h + w)
+        att, _ = sess.run(img)
+        with torch.no_grad():
+            ta, _ = net.infer(to_tensor([img], net.cfg.mean, net.cfg.std))
+        assert np.abs(att - ta.numpy()).max() <= 1e-4
+
+
 def test_sliding_window_report_covers_both_heads(exported):
     sliding = exported[1]["fp32"]["sliding_window"]
     assert sliding["margin_cells"] == 10  # MobileNetV2's 267-pixel receptive field

@@ -169,6 +169,29 @@ def test_fully_convolutional_crop_matches_full_image(backbone):
         interior_equal(a, b, y0 // 16, x0 // 16, margin)
 
 
+def test_global_context_starts_as_the_paper_heads_and_is_one_bias_per_class():
+    """--global-context: zero-initialised, the net is the paper's; with trained (here random)
+    weights, the maps of any input are the paper heads' maps plus one constant per class, and
+    that constant depends on the whole input: a crop gets another one than the full image."""
+    torch.manual_seed(0)
+    plain = calibrate_bn(build_model(TraceNetConfig(backbone="mobilenetv2", width_mult=0.25)))
+    torch.manual_seed(0)
+    ctx = calibrate_bn(build_model(TraceNetConfig(backbone="mobilenetv2", width_mult=0.25, global_context=True)))
+    ctx.load_state_dict({**ctx.state_dict(), **plain.state_dict()})
+    x = torch.randn(1, 3, 320, 768)
+    x[..., :, 400:] += 2.0   # the crop below leaves this brighter part out
+    with torch.no_grad():
+        assert torch.equal(plain(x)["attention"], ctx(x)["attention"])
+        torch.nn.init.normal_(ctx.context.net.weight, 0.0, 0.5)
+        terms = []
+        for inp in (x, x[..., 32:32 + 224, 64:64 + 320]):
+            term = ctx.infer(inp)[0] - plain.infer(inp)[0]        # (1, K, h, w)
+            flat = term[0].flatten(1)                             # (K, h*w)
+            assert torch.allclose(flat, flat[:, :1].expand_as(flat), atol=1e-5)
+            terms.append(flat[:, 0])
+    assert (terms[0] - terms[1]).abs().max() > 1e-3
+
+
 def test_grid_is_anchored_at_the_image_bottom():
     """H = 506 gets 6 rows of top padding; a crop of the bottom 448 rows then lies on the grid."""
     net = model("mobilenetv2")

@@ -178,14 +178,16 @@ def test_zone_negatives_and_pu_prior_train_and_are_recorded(tmp_path):
 
 
 def test_whole_frames_train_beside_the_views_and_are_recorded(tmp_path, monkeypatch):
-    """--full-frames: whole frames join each step's multi-label loss, move the weights, land in
-    the checkpoint; under torchrun (WORLD_SIZE > 1) the option is refused before anything starts."""
+    """--full-frames (here with --global-context): whole frames join each step's multi-label loss,
+    move the weights, land in the checkpoint; under torchrun (WORLD_SIZE > 1) the option is refused before anything starts."""
     plain = train(cfg(tmp_path, "plain", epochs=1), progress=False)
-    whole = train(cfg(tmp_path, "whole", epochs=1, full_frames=2, model={**TINY, "photometric_norm": "standardise"}),
-                  progress=False)
+    whole = train(cfg(tmp_path, "whole", epochs=1, full_frames=2,
+                      model={**TINY, "photometric_norm": "standardise", "global_context": True}), progress=False)
     assert read_payload(whole)["extra"]["train_config"]["full_frames"] == 2
+    assert read_payload(whole)["model_args"]["global_context"] is True
     a, b = weights(plain), weights(whole)
     assert any(not torch.equal(a[k], b[k]) for k in a if k.startswith("attention."))
+    assert b["context.net.weight"].abs().max() > 0   # the zero-initialised context head learnt
     monkeypatch.setenv("WORLD_SIZE", "2")
     with pytest.raises(ValueError, match="--full-frames runs in one process only"):
         train(cfg(tmp_path, "ddp", full_frames=1), progress=False)

@@ -17,6 +17,9 @@ def add_arguments(p):
     p.add_argument("--photometric-norm", default="none", metavar="MODE",
                    help="none | standardise | grey_world: per-frame colour statistics normalisation in the model's preprocessing (exported "
                         "inside the graph): standardise = each channel to the training mean / std")
+    p.add_argument("--global-context", action="store_true",
+                   help="add a per-image bias from the mean of all cells to every attention map (heads.ContextHead); "
+                        "default off: the paper's heads, each cell on its own receptive field")
     p.add_argument("--epochs", type=int, default=10)
     p.add_argument("--steps", type=int, default=100, help="steps per epoch")
     p.add_argument("--batch", type=int, default=32, help="views per step and process")
@@ -75,7 +78,8 @@ def run(args) -> int:
         raise ValueError(f"--ema must be in (0, 1) (or 0: off), got {args.ema}")
     pretrained = None if args.pretrained in (None, "none") else args.pretrained
     model = {"backbone": args.backbone, "width_mult": args.width, "pretrained": pretrained,
-             "trunk_blocks": args.trunk_blocks, "photometric_norm": args.photometric_norm}
+             "trunk_blocks": args.trunk_blocks, "photometric_norm": args.photometric_norm,
+             "global_context": args.global_context}
     cfg = TrainConfig(labels=str(labels), out=args.out, epochs=args.epochs, steps_per_epoch=args.steps,
                       batch_size=args.batch, lr=args.lr, seed=args.seed, straight_keep=args.straight_keep,
                       class_balanced=not args.no_balance, views=args.views, branches=args.branches,

@@ -32,6 +32,7 @@ class TraceNetConfig:
     mean: tuple = IMAGENET_MEAN        # input normalisation of 0..1 RGB pixels
     std: tuple = IMAGENET_STD
     photometric_norm: str = "none"     # per-frame normalisation before the backbone (model/photometric.py)
+    global_context: bool = False       # attention maps + a per-image bias from the mean of all cells (heads.ContextHead)
 
     def __post_init__(self):
         for name in ("classes", "safe_zone_hw", "mean", "std"):  # JSON/YAML give lists

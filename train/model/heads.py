@@ -10,6 +10,12 @@ distance   1x1 conv C -> R, then ONE valid conv whose kernel is the view in cell
            A kernel instead of pooling because distance is read from WHERE in the view the
            attention centre sits (the paper: the row is a direct measure of the distance).
 top1       global average pool -> Linear -> (N, K) logits; training only (it mixes positions).
+context    optional (cfg.global_context): global average pool -> 1x1 conv -> (N, K, 1, 1), added to
+           every cell of the attention maps.  A cell sees ~200 px; whether a road beside the
+           robot is a branch or the far side of the junction it is turning in is said by the
+           whole image (docs/model.md).  Zero-initialised: training starts from the paper's
+           heads.  It makes the maps depend on the whole input, so a crop's maps differ from the
+           full image's by one constant per class (tests/test_model.py).
 """
 from __future__ import annotations
 
@@ -66,3 +72,16 @@ class Top1Head(nn.Module):
 
     def forward(self, f):  # (N, C, h, w) -> mean over cells (N, C) -> (N, K)
         return self.net(torch.flatten(F.adaptive_avg_pool2d(f, 1), 1))
+
+
+class ContextHead(nn.Module):
+    def __init__(self, c_in: int, k: int):
+        super().__init__()
+        self.net = nn.Conv2d(c_in, k, 1)
+        nn.init.zeros_(self.net.weight)
+        nn.init.zeros_(self.net.bias)
+
+    def forward(self, f):  # (N, C, h, w) -> mean over cells (N, C, 1, 1) -> (N, K, 1, 1)
+        # a mean over the axes, not adaptive pooling: that would be traced as an AveragePool
+        # with the tracing size's kernel, wrong on every other input size (the export check)
+        return self.net(f.mean(dim=(2, 3), keepdim=True))

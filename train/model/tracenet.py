@@ -35,7 +35,7 @@ from runtime.layout import InputSpec, ModelLayout
 
 from .backbones import build_backbone
 from .config import TraceNetConfig
-from .heads import AttentionHead, DistanceHead, Top1Head
+from .heads import AttentionHead, ContextHead, DistanceHead, Top1Head
 from .photometric import PhotometricNorm
 
 
@@ -57,6 +57,7 @@ class TraceNet(nn.Module):
         self.distance = DistanceHead(c, k, self.view_cells, cfg.dist_reduce, cfg.dist_hidden,
                                      cfg.max_distance_m / 2.0)
         self.top1 = Top1Head(c, k, cfg.top1_hidden)
+        self.context = ContextHead(c, k) if cfg.global_context else None
 
     def _check_input(self, x):
         h, w = x.shape[-2:]
@@ -79,7 +80,7 @@ class TraceNet(nn.Module):
         """x: (N, 3, H, W) normalised float; stats: None or (N, 2, 3) frame statistics
         (photometric.frame_statistics) -> dict(attention, ml, distance, top1)."""
         f = self.backbone(self._prepare(x, stats))  # (N, C, (H+pad)/16, ceil(W/16))
-        att = self.attention(f)                 # (N, K, h, w)
+        att = self._attention(f)                # (N, K, h, w)
         return {"attention": att,
                 "ml": att.amax(dim=(2, 3)),     # (N, K) global max pooling
                 "distance": self.distance(f),   # (N, K, h - 13, w - 13)
@@ -88,7 +89,12 @@ class TraceNet(nn.Module):
     def infer(self, x, stats=None):
         """What is exported: (attention logits (N, K, h, w), distance metres (N, K, hd, wd))."""
         f = self.backbone(self._prepare(x, stats))
-        return self.attention(f), self.distance(f)
+        return self._attention(f), self.distance(f)
+
+    def _attention(self, f):
+        """The attention maps of features f (the exporter calls this too)."""
+        att = self.attention(f)                        # (N, K, h, w)
+        return att if self.context is None else att + self.context(f)   # + (N, K, 1, 1)
 
     def output_hw(self, input_hw) -> tuple:
         """((h, w) of the attention map, (hd, wd) of the distance map) for an input (H, W)."""
@@ -100,7 +106,8 @@ class TraceNet(nn.Module):
         """The runtime contract (runtime/layout.py) of this net exported at input (H, W)."""
         cfg, pad = self.cfg, self.pad_top(input_hw[0])
         prov = {"backbone": cfg.backbone, "width_mult": cfg.width_mult,
-                "pretrained": self.backbone.pretrained, "view_size": cfg.view_size}
+                "pretrained": self.backbone.pretrained, "view_size": cfg.view_size,
+                "global_context": cfg.global_context}
         prov.update(provenance or {})
         return ModelLayout(
             classes=tuple(cfg.classes),
