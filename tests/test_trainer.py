@@ -231,3 +231,24 @@ def test_cli_rejects_a_negative_full_frames(tmp_path):
                         "--full-frames", "-1"], capture_output=True, text=True, timeout=300)
     assert r.returncode == 1 and r.stderr.startswith("error: --full-frames must be >= 0"), r.stderr
     assert not (tmp_path / "o").exists()
+
+
+def test_batchnorm_frozen_neither_uses_nor_updates_batch_statistics():
+    from train.trainer import batchnorm_frozen
+
+    net = torch.nn.Sequential(torch.nn.Conv2d(3, 4, 1), torch.nn.BatchNorm2d(4), torch.nn.BatchNorm2d(4).eval())
+    net.train()
+    net[2].eval()                      # a frozen block's BatchNorm stays in eval mode after the block
+    before = net[1].running_mean.clone()
+    x = torch.randn(2, 3, 8, 8) * 5 + 3
+    with batchnorm_frozen(net):
+        y = net(x)
+        assert not net[1].training
+    assert torch.equal(net[1].running_mean, before)            # running statistics untouched
+    with torch.no_grad():
+        expected = net[2](torch.nn.functional.batch_norm(net[0](x), net[1].running_mean, net[1].running_var,
+                                                         net[1].weight, net[1].bias, False))
+    assert torch.allclose(y, expected, atol=1e-6)              # normalised with the running ones
+    assert net[1].training and not net[2].training             # modes restored as they were
+    net(x)
+    assert not torch.equal(net[1].running_mean, before)        # outside the block: train mode again
