@@ -106,9 +106,8 @@ def freeze(model, n_blocks: int) -> list:
 @contextmanager
 def batchnorm_frozen(model):
     """BatchNorm layers in eval mode inside the block: they normalise with their running
-    statistics and do not update them.  For the whole-frame pass: two frames are too few for
-    batch statistics, and updating the running ones from them corrupts what the views built
-    (measured: with it, standard-view ml-recall at the end of training 0.49 instead of 0.74)."""
+    statistics and do not update them.  For the whole-frame pass: a couple of frames are too
+    few for batch statistics, and the running ones should be those of the views' batches."""
     bns = [m for m in model.modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm) and m.training]
     for m in bns:
         m.eval()
