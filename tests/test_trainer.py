@@ -225,11 +225,13 @@ def test_cli_rejects_a_non_positive_pos_weight(tmp_path):
     assert not (tmp_path / "o").exists()
 
 
-def test_cli_rejects_a_negative_full_frames(tmp_path):
+@pytest.mark.parametrize("option, value, message", [("--full-frames", "-1", "--full-frames must be >= 0"),
+                                                     ("--extra-anchor", "1.5", "--extra-anchor must be in [0, 1]")])
+def test_cli_rejects_bad_whole_frame_and_anchor_options(tmp_path, option, value, message):
     index = make_labelled_drives(tmp_path)
     r = subprocess.run([sys.executable, "-m", "tracenet.cli", "train", str(index), "--out", str(tmp_path / "o"),
-                        "--full-frames", "-1"], capture_output=True, text=True, timeout=300)
-    assert r.returncode == 1 and r.stderr.startswith("error: --full-frames must be >= 0"), r.stderr
+                        option, value], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 1 and r.stderr.startswith(f"error: {message}"), r.stderr
     assert not (tmp_path / "o").exists()
 
 

@@ -314,3 +314,31 @@ def test_whole_frames_carry_the_frame_level_directions_and_follow_the_mirror():
     _, y = ViewSampler(Store(), [Example(0, 0, PartialLabel(left, 100.0, 150.0, 0.0))], 224,
                        mirror=False).full_batch(np.random.default_rng(0), 2)
     assert y.tolist() == [[0.0, 1.0, 0.0]] * 2
+
+
+def test_extra_anchor_cuts_views_around_another_drives_direction():
+    """extra_anchor=1: a frame with an extra has every view cut around that extra, which is the
+    view's class (top-1, +1 in S / P, -1 in N, its own distance on S); the frame's own direction
+    becomes a located extra.  extra_anchor=0: the views follow the own direction."""
+    from train.dataset import Example, ViewSampler
+
+    class Store:
+        def image(self, d, f):
+            return np.full((314, 628, 3), 90, np.uint8)
+
+    straight, left = CLASSES.index("straight"), CLASSES.index("left")
+    own, extra = PartialLabel(straight, 400.0, 140.0, 15.0), PartialLabel(left, 120.0, 200.0, 6.5)
+    ex = Example(0, 0, own, extras=(extra,))
+    _, t, kinds = ViewSampler(Store(), [ex], 224, mirror=False, extra_anchor=1.0).batch(np.random.default_rng(0), 30)
+    kinds = np.array(kinds)
+    assert set(kinds) == {"S", "P", "N"}
+    sp = kinds != "N"
+    assert (t["top1"][sp] == left).all() and (t["ml"][sp, left] == 1).all() and (t["ml"][~sp, left] == -1).all()
+    s = kinds == "S"
+    assert (t["dist"][s, left] == 6.5).all() and (t["dist_mask"][s, left] == 1).all()
+    assert (t["dist_mask"][:, straight] == 0).all()
+    assert set(t["ml"][:, straight].tolist()) <= {1.0, 0.0, -1.0}   # the own direction, now located
+    _, t0, _ = ViewSampler(Store(), [ex], 224, mirror=False).batch(np.random.default_rng(0), 30)
+    assert set(t0["top1"].tolist()) <= {straight, -1}
+    with pytest.raises(ValueError, match="extra_anchor"):
+        ViewSampler(Store(), [ex], 224, extra_anchor=1.5)

@@ -129,14 +129,19 @@ class ViewSampler:
 
     def __init__(self, store: FrameStore, examples, view_size=224, kinds=KINDS, mirror=True,
                  class_balanced=True, augmenter=None, mean=(0.485, 0.456, 0.406), std=(0.229, 0.224, 0.225),
-                 zone_negatives=None, zone_hw=(90, 160), oracle=False, frame_stats=False):
+                 zone_negatives=None, zone_hw=(90, 160), oracle=False, frame_stats=False, extra_anchor=0.0):
         """frame_stats: also return each view's frame statistics (targets["frame_stats"], (N, 2, 3)),
         for a model with per-frame photometric normalisation (train/model/photometric.py); the
         statistics are those of the whole frame under the view's photometric augmentation.
         zone_negatives: None (the paper's supervision), or (stride, (cell x offset, cell y
         offset), margin px) to add the outside-the-safe-zone cell masks of S / P views.
         oracle: fill the unknown multi-label entries from the drives' truth.jsonl (`oracle_targets`):
-        the fully supervised upper bound of the comparisons, never a way to train the product."""
+        the fully supervised upper bound of the comparisons, never a way to train the product.
+        extra_anchor: the probability that a frame with extras has its view cut around one of them
+        (drawn evenly) instead of its own direction: that extra is then the view's assigned class
+        (its S / P / N view, top-1 and, on an S view, its distance from the other drive's track),
+        and the frame's own direction becomes a located extra.  As that other drive's own frame
+        at this place would be labelled; 0 (default): views follow the frame's own direction."""
         if not examples:
             raise ValueError("no labelled frames to train on")
         self.store, self.examples, self.size = store, list(examples), view_size
@@ -149,6 +154,9 @@ class ViewSampler:
         self.mean, self.std = mean, std
         self.zone_negatives, self.zone_hw, self.oracle = zone_negatives, tuple(zone_hw), oracle
         self.frame_stats = frame_stats
+        if not 0.0 <= extra_anchor <= 1.0:
+            raise ValueError(f"extra_anchor {extra_anchor}: must lie in [0, 1]")
+        self.extra_anchor = float(extra_anchor)
         cls = np.array([e.label.cls for e in self.examples])
         self.by_class = [np.flatnonzero(cls == c) for c in range(len(CLASSES))]
         self.class_balanced = class_balanced
@@ -183,6 +191,9 @@ class ViewSampler:
                 w = img.shape[1]
                 img, label, extras = mirror_image(img), mirror_label(label, w), [mirror_label(e, w) for e in extras]
                 absent = [mirror_class(k) for k in absent]
+            if extras and self.extra_anchor and rng.random() < self.extra_anchor:
+                j = int(rng.integers(len(extras)))
+                label, extras = extras[j], [label, *extras[:j], *extras[j + 1:]]
             kind = self.kinds[rng.integers(len(self.kinds))]
             got = sample_views(img.shape[:2], label, rng, kinds=(kind,), size=self.size, zone_hw=self.zone_hw)
             if not got:  # a negative view that does not fit this frame

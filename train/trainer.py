@@ -54,6 +54,7 @@ class TrainConfig:
     oracle: bool = False             # upper bound only: unknown ml entries filled from truth.jsonl
     pu_prior: float = 0.0            # > 0: nnPU risk on the unknown multi-label entries (losses.pu_risk)
     ml_pos_weight: float = 1.0       # multi-label positives weigh this much (losses.multilabel_loss)
+    extra_anchor: float = 0.0        # probability a frame with extras has its view cut around one (ViewSampler)
     full_frames: int = 0             # whole frames per step beside the views, multi-label only (ViewSampler.full_batch)
     augment: str = "light"           # train.augment preset: none / light / strong
     val_fraction: float = 0.1        # labelled frames held out (by contiguous blocks) for validation
@@ -256,7 +257,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path
         zone_neg = (att.stride, (att.offset, att.row_offset), cfg.zone_margin)
     sampler = ViewSampler(store, train_ex, mcfg.view_size, tuple(cfg.views), True, cfg.class_balanced,
                           augmenter, mcfg.mean, mcfg.std, zone_neg, mcfg.safe_zone_hw, cfg.oracle,
-                          frame_stats=mcfg.photometric_norm != "none")
+                          frame_stats=mcfg.photometric_norm != "none", extra_anchor=cfg.extra_anchor)
     loss_fn = TraceNetLoss(cfg.branch_names(), pu_prior=cfg.pu_prior, pos_weight=cfg.ml_pos_weight)
     # Before the optimiser exists, so its state lives where the weights do.
     # channels_last: oneDNN's depthwise convolutions are ~1.6x faster than NCHW on CPU,

@@ -37,6 +37,9 @@ def add_arguments(p):
     p.add_argument("--ml-pos-weight", type=float, default=1.0, metavar="W",
                    help="weight of the multi-label positives against the negatives (default 1: the paper's "
                         "loss); > 1 restores recall at the 0.9 threshold when labels carry absent directions")
+    p.add_argument("--extra-anchor", type=float, default=0.0, metavar="P",
+                   help="probability that a frame with directions from other drives has its view cut around "
+                        "one of them, as that drive's own frame would be (default 0: the frame's own direction)")
     p.add_argument("--full-frames", type=int, default=0, metavar="N",
                    help="also N whole frames per step, trained on their frame-level directions (the "
                         "decoder's max over the full image); default 0: views only, as the paper")
@@ -72,6 +75,8 @@ def run(args) -> int:
         raise ValueError(f"--views '{args.views}': use letters from S, P, N")
     if not args.ml_pos_weight > 0:
         raise ValueError(f"--ml-pos-weight must be positive, got {args.ml_pos_weight}")
+    if not 0.0 <= args.extra_anchor <= 1.0:
+        raise ValueError(f"--extra-anchor must be in [0, 1], got {args.extra_anchor}")
     if args.full_frames < 0:
         raise ValueError(f"--full-frames must be >= 0, got {args.full_frames}")
     if args.ema and not 0.0 < args.ema < 1.0:
@@ -86,6 +91,7 @@ def run(args) -> int:
                       augment=args.augment, threads=args.threads, hold_out=tuple(args.hold_out),
                       freeze_blocks=args.freeze_blocks, pu_prior=args.pu_prior,
                       ml_pos_weight=args.ml_pos_weight, full_frames=args.full_frames,
+                      extra_anchor=args.extra_anchor,
                       zone_negatives=args.zone_negatives, ema_decay=args.ema,
                       oracle=args.oracle_truth, model=model)
     cfg.branch_names()
