@@ -47,7 +47,7 @@ def plan(out: Path, small: bool, seed: int = 0) -> list:
         sim.append("--small")
     if n_alt:
         sim += ["--alt-routes", str(n_alt)]
-    epochs, steps = (4, 25) if small else (8, 50)
+    epochs, steps = (4, 25) if small else (10, 50)
     model = out / "model.onnx"
     return [
         Stage("campus", sim, [campus / "world.json", Path(test) / "truth.jsonl",
