@@ -58,7 +58,7 @@ class Network(nn.Module):
 
     def forward(self, x):
         f = self.net.backbone(x)
-        return self.net._attention(f), self.net.distance(f)   # (with the context term, if the net has one)
+        return self.net.attention_maps(f), self.net.distance(f)   # (with the context term, if the net has one)
 
 
 def input_adapter(model):

@@ -237,12 +237,13 @@ class ViewSampler:
 
         A view cannot say what the whole image says: its global max sees only the view, while the
         decoder's runs over the full frame, where a road seen from the middle of the robot's own
-        turn fires a direction the label calls absent (docs/benchmarks.md, "Whole frames").  Here
-        the max runs where the decoder's does.  Targets (N, K): +1 for the assigned class and the
-        extras (a whole frame contains every safe zone), -1 for the absent directions, 0
-        (unknown) for the rest.  Photometric augmentation only, as for a standard view; no frame
-        statistics: a whole frame is normalised with its own, as at run time.
-        -> (x (N, 3, H, W), ml targets (N, K))."""
+        turn fires a direction the label calls absent.  Here the max runs where the decoder's
+        does.  Targets (N, K): +1 for the assigned class and the extras (a whole frame contains
+        every safe zone), -1 for the absent directions, 0 (unknown) for the rest.  Photometric
+        augmentation only, as for a standard view; no frame statistics: a whole frame is
+        normalised with its own, as at run time.  Measured on the demo campus: it fits the
+        absences and misses more positives (docs/benchmarks.md, "What the net gets wrong on a
+        drive it trained on"); off by default.  -> (x (N, 3, H, W), ml targets (N, K))."""
         frames, ml = [], np.zeros((n, len(CLASSES)), np.float32)
         for i in range(n):
             ex = self._draw_example(rng)

@@ -80,7 +80,7 @@ class TraceNet(nn.Module):
         """x: (N, 3, H, W) normalised float; stats: None or (N, 2, 3) frame statistics
         (photometric.frame_statistics) -> dict(attention, ml, distance, top1)."""
         f = self.backbone(self._prepare(x, stats))  # (N, C, (H+pad)/16, ceil(W/16))
-        att = self._attention(f)                # (N, K, h, w)
+        att = self.attention_maps(f)            # (N, K, h, w)
         return {"attention": att,
                 "ml": att.amax(dim=(2, 3)),     # (N, K) global max pooling
                 "distance": self.distance(f),   # (N, K, h - 13, w - 13)
@@ -89,9 +89,9 @@ class TraceNet(nn.Module):
     def infer(self, x, stats=None):
         """What is exported: (attention logits (N, K, h, w), distance metres (N, K, hd, wd))."""
         f = self.backbone(self._prepare(x, stats))
-        return self._attention(f), self.distance(f)
+        return self.attention_maps(f), self.distance(f)
 
-    def _attention(self, f):
+    def attention_maps(self, f):
         """The attention maps of features f (the exporter calls this too)."""
         att = self.attention(f)                        # (N, K, h, w)
         return att if self.context is None else att + self.context(f)   # + (N, K, 1, 1)
