@@ -51,7 +51,7 @@ class Daemon:
         self.period = 1.0 / cfg.camera.fps
         self.stale_s = cfg.deadline.stale_frame_ms / 1000.0
         self.counts = {"processed": 0, "stale": 0, "model_errors": 0, "prep_errors": 0, "fault_stops": 0,
-                       "overruns": 0, "deadline_misses": 0, "loop_errors": 0}
+                       "overruns": 0, "deadline_misses": 0, "loop_errors": 0, "superseded": 0}
         self.latency = LatencyHistogram()  # capture -> turn command on the bus
         self.compute = LatencyHistogram()  # preprocess + inference + decode
         self.rate = RateMeter()
@@ -226,6 +226,10 @@ class Daemon:
                 else:
                     wait_s = max(0.001, newest + self.stale_s - now)  # wake exactly at the deadline
                 continue
+            if frame.seq > last_seq + 1:
+                # frames captured while the last one was processed: the newest wins, the rest are
+                # never looked at (a loaded CPU; counted so that a bench can tell it from a loss)
+                self.counts["superseded"] += frame.seq - last_seq - 1
             last_seq = frame.seq
             if now - frame.capture_time > self.stale_s:
                 self.counts["stale"] += 1

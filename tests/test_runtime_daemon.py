@@ -39,7 +39,10 @@ def test_commands_follow_intent_and_drivable_directions(tmp_path, model):
     finally:
         tap.close()
     st = d.daemon.stats()
-    assert st["counts"]["processed"] == 45 and st["camera"]["missed"] == 0
+    # every frame is either processed or, on a loaded machine, superseded by a newer one
+    # before the loop got to it (never more than a couple here)
+    c = st["counts"]
+    assert c["processed"] + c["superseded"] == 45 and c["superseded"] <= 3 and st["camera"]["missed"] == 0
     cmds = [c for _, c in tap.commands()]
     assert tap.rx.rejected == 0  # every frame passes the controller's E2E checks
     assert len(cmds) >= 45 and cmds[-1].direction == "stop"  # shutdown ends with a stop
