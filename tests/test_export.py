@@ -140,8 +140,8 @@ def test_the_runtime_session_matches_torch_at_every_size(exported, net):
 
 
 def test_global_context_exports_and_matches_torch_at_every_size(tmp_path):
-    """The per-image context term is one GlobalAveragePool / ReduceMean and a 1x1 conv in the
-    graph, computed on whatever size the robot feeds: ONNX Runtime matches torch at each."""
+    """The per-image context term is a ReduceMean and a 1x1 conv in the graph, computed on
+    whatever size the robot feeds: ONNX Runtime matches torch at each."""
     ckpt = tiny_checkpoint(tmp_path / "ctx.pt", global_context=True)
     net = load_checkpoint(ckpt)[0]
     torch.nn.init.normal_(net.context.net.weight, 0.0, 0.5)

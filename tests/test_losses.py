@@ -198,7 +198,7 @@ def test_outside_zone_loss_hand_computed():
 
 def test_whole_frames_join_the_multilabel_mean_as_more_views():
     """TraceNetLoss(full=...): the whole frames' logits are averaged with the views' in the
-    multi-label loss; the other branches see the views only."""
+    multi-label loss, one row each."""
     from train.losses import TraceNetLoss
 
     views = {"ml": torch.tensor([[2.0, -1.0, 0.0]]), "distance": torch.zeros(1, 3, 1, 1),

@@ -179,7 +179,8 @@ def test_zone_negatives_and_pu_prior_train_and_are_recorded(tmp_path):
 
 def test_whole_frames_train_beside_the_views_and_are_recorded(tmp_path, monkeypatch):
     """--full-frames (here with --global-context): whole frames join each step's multi-label loss,
-    move the weights, land in the checkpoint; under torchrun (WORLD_SIZE > 1) the option is refused before anything starts."""
+    move the weights, land in the checkpoint; under torchrun (WORLD_SIZE > 1) the option is
+    refused before anything starts."""
     plain = train(cfg(tmp_path, "plain", epochs=1), progress=False)
     whole = train(cfg(tmp_path, "whole", epochs=1, full_frames=2,
                       model={**TINY, "photometric_norm": "standardise", "global_context": True}), progress=False)
