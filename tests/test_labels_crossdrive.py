@@ -156,6 +156,25 @@ def test_a_frame_on_its_own_turn_has_the_other_directions_absent_even_alone():
         CrossDriveParams(on_turn="left")
 
 
+def test_straight_is_absent_on_the_own_turn_only_once_the_heading_has_turned_far_enough():
+    from runtime.camera import quat_to_yaw
+    from train.labels.crossdrive import turned_since_turn_start
+
+    b = drive("b", LEFT_AT_8)
+    _, (lb,) = complete(b, params=CrossDriveParams(on_turn="opposite", straight_after_deg=40.0))
+    yaw = quat_to_yaw(b[1][1][[lab["frame"] for lab in lb]])
+    turned = turned_since_turn_start(lb, yaw)
+    on_turn = [(lab, t) for lab, t in zip(lb, turned) if lab["distance_m"] == 0.0]
+    early = [lab for lab, t in on_turn if t < 40.0]
+    late = [lab for lab, t in on_turn if t >= 40.0]
+    assert early and late and max(turned) > 60.0       # the 90-degree arc, as far as labels reach
+    assert all(lab["absent"] == ["right"] for lab in early)
+    assert all(lab["absent"] == ["straight", "right"] for lab in late)
+    assert all(t == 0.0 for lab, t in zip(lb, turned) if lab["distance_m"] > 0.0)
+    with pytest.raises(ValueError, match="straight_after_deg needs on_turn 'opposite'"):
+        CrossDriveParams(on_turn="all", straight_after_deg=30.0)
+
+
 def test_a_branch_just_beyond_the_horizon_is_not_called_absent():
     # b turns left at x = 20; a and a2 go straight on.  Where b's own label is still straight (the
     # turn is beyond its horizon), left is "not taken" at the matched frame itself, but b takes it

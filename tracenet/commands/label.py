@@ -39,6 +39,9 @@ def add_arguments(p):
     p.add_argument("--absent-on-turn", choices=("none", "opposite", "all"), default="none",  # crossdrive.ON_TURN
                    help="known negatives on a frame's own turn: the other turning direction (opposite) or "
                         "every other direction (all); default none (docs/labels.md)")
+    p.add_argument("--absent-straight-after-deg", type=float, default=0.0, metavar="DEG",
+                   help="with --absent-on-turn opposite: straight absent too once the heading has turned DEG "
+                        "degrees since the frame's turn began (default 0: off)")
     p.add_argument("--absent-consensus", type=int, default=0, metavar="N",
                    help="known negatives where N drives (the frame's own included) passed and none took a "
                         "direction; assumes the drives cover every branch there (default 0: off)")
@@ -74,6 +77,9 @@ def run(args) -> int:
         raise ValueError(f"--cross-drive-radius must be positive, got {args.cross_drive_radius}")
     if args.absent_consensus == 1 or args.absent_consensus < 0:
         raise ValueError(f"--absent-consensus must be 0 (off) or at least 2 drives, got {args.absent_consensus}")
+    if args.absent_straight_after_deg and (args.absent_straight_after_deg < 0 or args.absent_on_turn != "opposite"):
+        raise ValueError(f"--absent-straight-after-deg needs --absent-on-turn opposite and a positive angle, "
+                         f"got {args.absent_straight_after_deg} with --absent-on-turn {args.absent_on_turn}")
     if args.absent_beyond_horizon < 0:
         raise ValueError(f"--absent-beyond-horizon must be 0 (off) or positive, got {args.absent_beyond_horizon}")
     if (args.absent_on_turn != "none" or args.absent_consensus or args.absent_beyond_horizon) and args.no_cross_drive:
@@ -86,7 +92,9 @@ def run(args) -> int:
                     alpha=args.alpha, gamma=args.gamma, resample_concentrations=args.resample_concentrations),
         straight_below=args.straight_below, min_turn_deg=args.min_turn_deg, path=args.path, seed=args.seed,
         cross_drive=CrossDriveParams(enabled=not args.no_cross_drive, radius_m=args.cross_drive_radius,
-                                     on_turn=args.absent_on_turn, consensus_min_drives=args.absent_consensus,
+                                     on_turn=args.absent_on_turn,
+                                     straight_after_deg=args.absent_straight_after_deg,
+                                     consensus_min_drives=args.absent_consensus,
                                      beyond_horizon_m=args.absent_beyond_horizon,
                                      beyond_classes=args.absent_beyond_classes))
 

@@ -25,7 +25,10 @@ three opt-in sources:
   * on the frame's own turn (distance 0), `on_turn`: "opposite" marks the other turning
     direction absent (in a right turn nothing goes left); "all" marks straight too (truth's
     definition as well, but measured: it taught the net "no straight" in images that show a road
-    ahead, and cost the dusk route 8-11 points direction-level);
+    ahead, and cost the dusk route 8-11 points direction-level); with "opposite", straight can be
+    marked absent only once the heading has turned `straight_after_deg` since the frame's turn
+    began, where the way straight on through the junction has left the view (measured: the
+    demo model's false "straight" on its own turn are mostly 45-90 degrees into the arc);
   * consensus, `consensus_min_drives` > 0: where at least that many drives (this one included)
     have a label here and none of them takes direction c here or within the next
     `absent_margin_m`, c is absent.  This assumes the drives together cover every branch of the
@@ -63,6 +66,7 @@ class CrossDriveParams:
     radius_m: float = 1.5       # same place: a lateral offset between drives on one road is ~0.1-0.5 m
     heading_deg: float = 20.0   # same way (measured: 30 deg let turn starts match straight drives)
     on_turn: str = "none"       # absent on a frame's own turn: "none" | "opposite" (the other turn) | "all"
+    straight_after_deg: float = 0.0  # > 0, with on_turn "opposite": straight absent too once turned this far
     consensus_min_drives: int = 0  # > 0: absent where that many drives passed and none took it (0: off)
     absent_margin_m: float = 3.0   # ... here or in the next metres (a branch just past one drive's horizon)
     beyond_horizon_m: float = 0.0  # > 0: turns absent while this drive's next turn starts this far past the horizon
@@ -76,6 +80,9 @@ class CrossDriveParams:
     def __post_init__(self):
         if self.on_turn not in ON_TURN:
             raise ValueError(f"on_turn must be one of {', '.join(ON_TURN)}, got {self.on_turn!r}")
+        if self.straight_after_deg < 0 or (self.straight_after_deg and self.on_turn != "opposite"):
+            raise ValueError(f"straight_after_deg needs on_turn 'opposite' and a positive angle, got "
+                             f"{self.straight_after_deg} with on_turn {self.on_turn!r}")
         if self.beyond_classes not in BEYOND_CLASSES:
             raise ValueError(f"beyond_classes must be one of {', '.join(BEYOND_CLASSES)}, got {self.beyond_classes!r}")
 
@@ -108,6 +115,23 @@ def _track_at(tracks, t):
         if tr.t[0] <= t <= tr.t[-1]:
             return tr
     return None
+
+
+def turned_since_turn_start(labels, yaw) -> np.ndarray:
+    """(n,) degrees the heading has turned at each label since its run of own-turn labels
+    (distance 0, same direction, consecutive in the list) began; 0 off the turn.  yaw: (n,)
+    radians of the labels' frames."""
+    out = np.zeros(len(labels))
+    start = None
+    for i, lab in enumerate(labels):
+        on = lab["distance_m"] <= 0.0
+        if on and (start is None or labels[start]["direction"] != lab["direction"]):
+            start = i
+        elif not on:
+            start = None
+        if on:
+            out[i] = abs(np.degrees(np.angle(np.exp(1j * (yaw[i] - yaw[start])))))
+    return out
 
 
 def _beyond_horizon(lab, tracks, drive, p_f, max_distance: float, params: CrossDriveParams):
@@ -190,12 +214,14 @@ def complete_across_drives(drives, poses, results, by_drive, max_distance: float
             # margin removes a third of all wrong ones, 22.8 -> 18.0 %)
             s_a = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(pa, axis=0), axis=1))]   # (Fa,) travel, m
             ends = np.searchsorted(s_a, s_a + params.absent_margin_m, side="right")
+            turned = turned_since_turn_start(res["labels"], ya)                   # (Fa,) degrees
             for i, lab in enumerate(res["labels"]):
                 source = {}                                                    # absent direction -> source
                 if lab["distance_m"] <= 0.0:   # on its own turn
                     if params.on_turn != "none":
+                        late = 0 < params.straight_after_deg <= turned[i]
                         source = {c: "turn" for c in CLASSES if c != lab["direction"]
-                                  and (params.on_turn == "all" or c != CLASSES[STRAIGHT])}
+                                  and (params.on_turn == "all" or late or c != CLASSES[STRAIGHT])}
                 else:
                     if params.beyond_horizon_m > 0:
                         source |= {c: "beyond" for c in _beyond_horizon(lab, by_drive.get(a, []), drives[a],

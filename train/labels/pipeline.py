@@ -229,7 +229,8 @@ def label_drives(drive_paths, out_dir, params: LabelParams = LabelParams(), log=
                       f"{100 * extras_summary['within_cell']:.1f}% within 16 px")
     cd = params.cross_drive
     if cd.enabled and cd.absent_enabled:
-        sources = ([f"on the frame's own turn ({cd.on_turn})"] if cd.on_turn != "none" else []) + \
+        on_turn = cd.on_turn + (f", straight from {cd.straight_after_deg:g} deg into it" if cd.straight_after_deg else "")
+        sources = ([f"on the frame's own turn ({on_turn})"] if cd.on_turn != "none" else []) + \
             ([f"no drive of >= {cd.consensus_min_drives} took it"] if cd.consensus_min_drives else []) + \
             ([f"next turn {cd.absent_margin_m:g}-{cd.beyond_horizon_m:g} m past the horizon ({cd.beyond_classes})"]
              if cd.beyond_horizon_m > 0 else [])
