@@ -221,6 +221,32 @@ def ab(path_a, path_b, repeats: int, rounds: int) -> tuple:
     return a, b, loads
 
 
+def write_fp32_int8(net, folder: Path, name: str) -> tuple:
+    """(fp32 path, int8 path) of net in folder: exported as write_fp32 does, int8 calibrated on
+    8 synthetic frames."""
+    from export import quantize
+    from export.verify import probe_frame
+
+    path, q = folder / f"{name}-fp32.onnx", folder / f"{name}-int8.onnx"
+    lay = write_fp32(net, path)
+    quantize.quantize(path, q, lay, [probe_frame((H, W), seed=i) for i in range(8)])
+    return path, q
+
+
+def ab_rows(files: dict, label: str, repeats: int, rounds: int) -> tuple:
+    """Markdown rows of a baseline-vs-variant table, one per precision, from
+    files {("base" | "variant", precision): path}: CPU ms median / p90 of each (alternating in one
+    pinned process, `ab`), the difference, frames each.  Returns (rows, load averages seen)."""
+    rows, loads = [], []
+    for precision in sorted({p for _, p in files}, key=("fp32", "int8").index):
+        base, var, seen = ab(files[("base", precision)], files[("variant", precision)], repeats, rounds)
+        loads += seen
+        a, b = percentile(base, 50), percentile(var, 50)
+        rows.append(f"| {label} {precision} | {a:.1f} / {percentile(base, 90):.1f} | "
+                    f"{b:.1f} / {percentile(var, 90):.1f} | {b - a:+.1f} ({100 * (b - a) / a:+.0f} %) | {len(base)} |")
+    return rows, loads
+
+
 def percentile(xs, q):
     import numpy as np
 

@@ -25,19 +25,12 @@ NET = ("efficientnet_lite0@10", 1.0)
 
 
 def build(folder: Path) -> dict:
-    """{(mode, precision): path} for mode none / standardise of one random net."""
-    from export import quantize
-    from export.verify import probe_frame
-
+    """{("base" | "variant", precision): path}: mode none / standardise of one random net."""
     net = bi._random_net(*NET)
     files = {}
-    for mode in ("none", "standardise"):
+    for key, mode in (("base", "none"), ("variant", "standardise")):
         net.cfg.photometric_norm = mode  # the graph's input stage reads it; the weights stay the same
-        path = folder / f"{mode}-fp32.onnx"
-        lay = bi.write_fp32(net, path)
-        q = folder / f"{mode}-int8.onnx"
-        quantize.quantize(path, q, lay, [probe_frame((bi.H, bi.W), seed=i) for i in range(8)])
-        files[(mode, "fp32")], files[(mode, "int8")] = path, q
+        files[(key, "fp32")], files[(key, "int8")] = bi.write_fp32_int8(net, folder, mode)
     return files
 
 
@@ -46,17 +39,10 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=60, help="frames per file and process")
     ap.add_argument("--rounds", type=int, default=3, help="processes per precision")
     args = ap.parse_args(argv)
-    loads, rows = [os.getloadavg()[0]], []
+    loads = [os.getloadavg()[0]]
     with tempfile.TemporaryDirectory(prefix="bench-photometric-") as folder:
-        files = build(Path(folder))
-        for precision in ("fp32", "int8"):
-            plain, norm, seen = bi.ab(files[("none", precision)], files[("standardise", precision)],
-                                      args.repeats, args.rounds)
-            loads += seen
-            a, b = bi.percentile(plain, 50), bi.percentile(norm, 50)
-            rows.append(f"| {NET[0]} {precision} | {a:.1f} / {bi.percentile(plain, 90):.1f} | "
-                        f"{b:.1f} / {bi.percentile(norm, 90):.1f} | {b - a:+.1f} ({100 * (b - a) / a:+.0f} %) "
-                        f"| {len(plain)} |")
+        rows, seen = bi.ab_rows(build(Path(folder)), NET[0], args.repeats, args.rounds)
+        loads += seen
     cmd = "python bench/bench_photometric.py " + " ".join(argv if argv is not None else sys.argv[1:])
     print(f"Machine: {bi.cpu_line()}; load average {min(loads):.1f}..{max(loads):.1f}. {time.strftime('%Y-%m-%d')}.\n"
           f"Command: `{cmd.strip()}`\n\n"

@@ -57,8 +57,7 @@ class Network(nn.Module):
             self.net.backbone.input_adapter = nn.Identity()
 
     def forward(self, x):
-        f = self.net.backbone(x)
-        return self.net.attention_maps(f), self.net.distance(f)   # (with the context term, if the net has one)
+        return self.net.infer_prepared(x)   # (with the context term and mirror averaging, if the net has them)
 
 
 def input_adapter(model):
@@ -125,7 +124,7 @@ def fold_pads(model):
             consumers.setdefault(i, []).append(n)
     outputs = {o.name for o in g.output}
     removed = set()
-    for pad in g.node:
+    for k, pad in enumerate(g.node):   # by index: protobuf hands out a new wrapper (and id) per access
         if pad.op_type != "Pad" or pad.input[1] not in inits or pad.output[0] in outputs:
             continue
         mode = next((a.s for a in pad.attribute if a.name == "mode"), b"constant")
@@ -148,8 +147,8 @@ def fold_pads(model):
             conv.attribute.remove(attrs["pads"])
         conv.attribute.append(helper.make_attribute("pads", new))
         conv.input[0] = pad.input[0]
-        removed.add(id(pad))
-    keep = [n for n in g.node if id(n) not in removed]
+        removed.add(k)
+    keep = [n for k, n in enumerate(g.node) if k not in removed]
     del g.node[:]
     g.node.extend(keep)
     return clean(model)  # drops the pads initializers now unused
@@ -277,12 +276,32 @@ def _frame_statistics_nodes(x, const, node, opset: int, nhwc_uint8: bool, need_s
     return mu, to_float_nchw(node("Sqrt", [var64], "frame_std_double"), "frame_std")
 
 
+def _channel_users(g, inits) -> list:
+    """The nodes that read PADDED's channels: its users, looking through what only moves pixels
+    or batch entries (the mirror average's width Slice and batch Concat) and past Shape."""
+    found, frontier, seen = [], [PADDED], set()
+    while frontier:
+        name = frontier.pop()
+        for k, n in enumerate(g.node):   # by index: protobuf hands out a new wrapper (and id) per access
+            if name not in n.input or k in seen:
+                continue
+            seen.add(k)
+            axes = inits.get(n.input[3]) if n.op_type == "Slice" and len(n.input) > 3 else None
+            through = (n.op_type == "Concat" and next(a.i for a in n.attribute if a.name == "axis") == 0) or \
+                (axes is not None and 1 not in numpy_helper.to_array(axes).tolist() and n.input[0] == name)
+            if through:
+                frontier.append(n.output[0])
+            elif n.op_type != "Shape":
+                found.append(n)
+    return found
+
+
 def reverse_first_conv_channels(model) -> None:
     """The network's first Conv takes its input channels in reverse order (BGR input, weights
     trained on RGB): conv(reverse(x), W) == conv(x, W[:, ::-1]).  In place."""
     g = model.graph
-    users = [n for n in g.node if PADDED in n.input]
     inits = {t.name: t for t in g.initializer}
+    users = _channel_users(g, inits)
     if len(users) != 1 or users[0].op_type != "Conv" or users[0].input[1] not in inits \
             or sum(users[0].input[1] in n.input for n in g.node) != 1:
         raise TraceNetError("cannot fold the BGR -> RGB channel order into the first convolution "

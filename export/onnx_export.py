@@ -59,8 +59,11 @@ def _save(onnx_model, path: Path):
 
 def export_checkpoint(checkpoint, out, input_hw=(314, 628), nhwc_uint8: bool = True, color: str | None = None,
                       opset: int = graph.DEFAULT_OPSET, int8: bool = False, calib=(), eval_drives=(),
-                      calib_frames: int = 64, max_drop: float = 1.0, log=print) -> dict:
-    """Export checkpoint to out; returns a report (checks, numbers).  See the module docstring."""
+                      calib_frames: int = 64, max_drop: float = 1.0, mirror_average: bool = False,
+                      log=print) -> dict:
+    """Export checkpoint to out; returns a report (checks, numbers).  See the module docstring.
+    mirror_average: the graph also runs the frame's mirror and averages each class's max logit
+    with the mirror's (TraceNet.mirror_average: twice the compute, the same outputs)."""
     out = Path(out)
     if out.is_dir():
         raise TraceNetError(f"{out}: is a folder; give the model file's name, e.g. {out / 'model.onnx'}")
@@ -70,7 +73,7 @@ def export_checkpoint(checkpoint, out, input_hw=(314, 628), nhwc_uint8: bool = T
     temps = [_temp_next_to(out, "fp32")]
     try:
         return _export(checkpoint, out, temps, input_hw, nhwc_uint8, color, opset, int8, calib, eval_drives,
-                       calib_frames, max_drop, log)
+                       calib_frames, max_drop, mirror_average, log)
     except verify.ExportCheckError as e:
         raise verify.ExportCheckError(f"{checkpoint}: export check failed, nothing written to {out}: {e}") from None
     finally:
@@ -79,16 +82,18 @@ def export_checkpoint(checkpoint, out, input_hw=(314, 628), nhwc_uint8: bool = T
 
 
 def _export(checkpoint, out, temps, input_hw, nhwc_uint8, color, opset, int8, calib, eval_drives, calib_frames,
-            max_drop, log) -> dict:
+            max_drop, mirror_average, log) -> dict:
     """The work of export_checkpoint; temps (created by it, removed by it) may gain the int8 file."""
     from train.checkpoint import load_checkpoint
 
     model, cfg, payload = load_checkpoint(checkpoint)
+    model.mirror_average = bool(mirror_average)   # graph, checks and provenance all follow it
     if min(input_hw) < cfg.view_size:
         raise TraceNetError(f"--input-size {input_hw[0]}x{input_hw[1]}: both sides must be at least "
                             f"the view size {cfg.view_size}")
     log(f"export {cfg.backbone} (x{cfg.width_mult}) from {checkpoint}: opset {opset}, "
-        f"input {'NHWC-uint8 ' + color if nhwc_uint8 else 'NCHW-float RGB'} {input_hw[0]}x{input_hw[1]}")
+        f"input {'NHWC-uint8 ' + color if nhwc_uint8 else 'NCHW-float RGB'} {input_hw[0]}x{input_hw[1]}"
+        + (", mirror-averaged" if mirror_average else ""))
     prov = metadata.provenance(checkpoint, payload, opset)
     layout = metadata.model_layout(model, input_hw, nhwc_uint8, color, prov)
     grid_note = metadata.grid_note(model, input_hw)

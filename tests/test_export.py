@@ -158,6 +158,31 @@ def test_global_context_exports_and_matches_torch_at_every_size(tmp_path):
         assert np.abs(att - ta.numpy()).max() <= 1e-4
 
 
+def test_mirror_average_moves_each_max_to_the_mean_of_the_image_and_its_mirror(ckpt, exported, tmp_path):
+    """--mirror-average: per class, the file's max logit is the mean of the plain file's max
+    logit on the frame and on its mirror (left and right swapped); argmax cells and distances
+    are the plain file's; it matches torch and says so in its provenance."""
+    out = tmp_path / "mirror.onnx"
+    report = export_checkpoint(ckpt, out, (314, 628), mirror_average=True, log=lambda line: None)
+    assert max(report["fp32"]["torch_max_diff"].values()) <= 1e-4  # the checks ran on the mirrored graph
+    plain, mirrored = ModelSession(exported[0], warmup_runs=1), ModelSession(out, warmup_runs=1)
+    assert mirrored.layout.provenance["mirror_average"] is True
+    assert plain.layout.provenance["mirror_average"] is False
+    swap = [plain.layout.classes.index({"left": "right", "right": "left"}.get(c, c)) for c in plain.layout.classes]
+    assert swap != list(range(len(swap)))
+    for h, w in SIZES:
+        img = verify.probe_frame((h, w), seed=h * w)
+        att, dist = plain.run(img)
+        att_m, _ = plain.run(np.ascontiguousarray(img[:, ::-1]))
+        fused, fused_dist = mirrored.run(img)
+        own_max, mirror_max = att[0].max(axis=(1, 2)), att_m[0][swap].max(axis=(1, 2))
+        assert np.abs(own_max - mirror_max).max() > 0.01   # the mirror says something else (>> the 1e-4 below)
+        np.testing.assert_allclose(fused[0].max(axis=(1, 2)), (own_max + mirror_max) / 2, atol=1e-4)
+        flat = fused[0].reshape(len(swap), -1)
+        assert (flat.argmax(axis=1) == att[0].reshape(len(swap), -1).argmax(axis=1)).all()
+        np.testing.assert_allclose(fused_dist, dist, atol=1e-4)
+
+
 def test_sliding_window_report_covers_both_heads(exported):
     sliding = exported[1]["fp32"]["sliding_window"]
     assert sliding["margin_cells"] == 10  # MobileNetV2's 267-pixel receptive field

@@ -25,6 +25,10 @@ def add_arguments(p):
     p.add_argument("--eval-drive", nargs="+", default=[], metavar="DRIVE",
                    help="drives with truth.jsonl to measure the int8 accuracy change on "
                         "(default: the calibration drives that have truth)")
+    p.add_argument("--mirror-average", action="store_true",
+                   help="also run the left-right mirror of each frame and average each class's max logit with its "
+                        "mirror's (left and right swapped): about +1 point direction-level for twice the compute "
+                        "(docs/export.md); default off")
     p.add_argument("--max-drop", type=float, default=1.0,
                    help="refuse int8 when direction-level accuracy drops more points than this (default: %(default)s)")
 
@@ -39,5 +43,6 @@ def run(args) -> int:
     export_checkpoint(args.checkpoint, args.out, parse_size(args.input_size), nhwc_uint8=args.nhwc_uint8,
                       color=args.color, opset=args.opset, int8=args.int8, calib=args.calib,
                       eval_drives=args.eval_drive, calib_frames=args.calib_frames, max_drop=args.max_drop,
+                      mirror_average=args.mirror_average,
                       log=lambda line: print(line, flush=True))
     return 0

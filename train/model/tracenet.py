@@ -22,6 +22,13 @@ Shapes for a view (N, 3, 224, 224) and a full frame (1, 3, 314, 628), K = 3:
     distance   (N, K, 1, 1)          (1, K, 7, 27)       metres; cell (i, j) = the 224 view whose
                                                          top-left pixel is (16j, 16i - pad)
     top1       (N, K)                (1, K)              training only
+
+Mirror averaging (`mirror_average`, inference only: `tracenet export --mirror-average`): the
+padded input and its left-right mirror run as one batch of 2N; each class's attention map of
+the image is shifted by a constant so that its max becomes the mean of the two max logits, the
+mirror's left and right swapped (`mirror_fuse`).  Argmax cells and distances stay the image's,
+so the output layout and the decoder are unchanged; the class probabilities are the average of
+two looks.  Twice the compute.
 """
 from __future__ import annotations
 
@@ -39,7 +46,25 @@ from .heads import AttentionHead, ContextHead, DistanceHead, Top1Head
 from .photometric import PhotometricNorm
 
 
+def mirror_classes(classes) -> list:
+    """Index, for each class, of the class its mirror image shows (left <-> right)."""
+    swap = {"left": "right", "right": "left"}
+    names = list(classes)
+    return [names.index(swap.get(c, c)) for c in names]
+
+
+def mirror_fuse(att, swap):
+    """att (2N, K, h, w): the image's maps then its mirror's -> (N, K, h, w), the image's maps
+    with each class's max moved to the mean of both max logits (mirror classes by `swap`)."""
+    n = att.shape[0] // 2
+    own, mirrored = att[:n], att[n:, swap]                     # (N, K, h, w) each
+    own_max = own.amax(dim=(2, 3), keepdim=True)               # (N, K, 1, 1)
+    return own + 0.5 * (mirrored.amax(dim=(2, 3), keepdim=True) - own_max)
+
+
 class TraceNet(nn.Module):
+    mirror_average = False  # inference only (module docstring); the exporter sets it on its copy
+
     def __init__(self, cfg: TraceNetConfig, load_pretrained: bool = True):
         super().__init__()
         self.cfg = cfg
@@ -88,8 +113,18 @@ class TraceNet(nn.Module):
 
     def infer(self, x, stats=None):
         """What is exported: (attention logits (N, K, h, w), distance metres (N, K, hd, wd))."""
-        f = self.backbone(self._prepare(x, stats))
-        return self.attention_maps(f), self.distance(f)
+        return self.infer_prepared(self._prepare(x, stats))
+
+    def infer_prepared(self, x):
+        """infer on an input already through _prepare (the exporter's network starts here)."""
+        n = x.shape[0]
+        if self.mirror_average:
+            x = torch.cat([x, x.flip(3)])                      # (2N, 3, H + pad, W)
+        f = self.backbone(x)
+        att, dist = self.attention_maps(f), self.distance(f)
+        if self.mirror_average:
+            att, dist = mirror_fuse(att, mirror_classes(self.cfg.classes)), dist[:n]
+        return att, dist
 
     def attention_maps(self, f):
         """The attention maps of features f (the exporter calls this too)."""
@@ -107,7 +142,7 @@ class TraceNet(nn.Module):
         cfg, pad = self.cfg, self.pad_top(input_hw[0])
         prov = {"backbone": cfg.backbone, "width_mult": cfg.width_mult,
                 "pretrained": self.backbone.pretrained, "view_size": cfg.view_size,
-                "global_context": cfg.global_context}
+                "global_context": cfg.global_context, "mirror_average": bool(self.mirror_average)}
         prov.update(provenance or {})
         return ModelLayout(
             classes=tuple(cfg.classes),
