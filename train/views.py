@@ -32,9 +32,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from train.model.config import CLASSES
+from train.model.config import CLASSES, mirror_classes
 
-MIRROR = tuple(CLASSES.index({"left": "right", "right": "left"}.get(c, c)) for c in CLASSES)  # (0, 2, 1)
+MIRROR = mirror_classes(CLASSES)  # (0, 2, 1)
 KINDS = ("S", "P", "N")
 
 

@@ -14,6 +14,13 @@ IMAGENET_STD = (0.229, 0.224, 0.225)
 PHOTOMETRIC_MODES = ("none", "standardise", "grey_world")  # train/model/photometric.py
 
 
+def mirror_classes(classes=CLASSES) -> tuple:
+    """Index, for each class, of the class a left-right mirror image shows (left <-> right)."""
+    swap = {"left": "right", "right": "left"}
+    names = list(classes)
+    return tuple(names.index(swap.get(c, c)) for c in names)
+
+
 @dataclass
 class TraceNetConfig:
     backbone: str = "mobilenetv2"      # "vgg16" | "mobilenetv2" | "efficientnet_lite0"

@@ -41,16 +41,9 @@ from runtime.layout import DistanceHead as DistanceLayout
 from runtime.layout import InputSpec, ModelLayout
 
 from .backbones import build_backbone
-from .config import TraceNetConfig
+from .config import TraceNetConfig, mirror_classes
 from .heads import AttentionHead, ContextHead, DistanceHead, Top1Head
 from .photometric import PhotometricNorm
-
-
-def mirror_classes(classes) -> list:
-    """Index, for each class, of the class its mirror image shows (left <-> right)."""
-    swap = {"left": "right", "right": "left"}
-    names = list(classes)
-    return [names.index(swap.get(c, c)) for c in names]
 
 
 def mirror_fuse(att, swap):
@@ -123,7 +116,7 @@ class TraceNet(nn.Module):
         f = self.backbone(x)
         att, dist = self.attention_maps(f), self.distance(f)
         if self.mirror_average:
-            att, dist = mirror_fuse(att, mirror_classes(self.cfg.classes)), dist[:n]
+            att, dist = mirror_fuse(att, list(mirror_classes(self.cfg.classes))), dist[:n]
         return att, dist
 
     def attention_maps(self, f):
