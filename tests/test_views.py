@@ -316,6 +316,32 @@ def test_whole_frames_carry_the_frame_level_directions_and_follow_the_mirror():
     assert y.tolist() == [[0.0, 1.0, 0.0]] * 2
 
 
+def test_whole_frames_of_the_oracle_carry_the_frame_truth_and_follow_the_mirror():
+    """With the oracle, a whole frame's targets are its truth: +1 listed and visible, 0 listed
+    but invisible, -1 not listed, whatever the label says; mirrored, left and right swap."""
+    from types import SimpleNamespace
+
+    from train.dataset import Example, ViewSampler, oracle_frame_targets
+
+    row = {"affordances": [{"direction": "straight", "u": 300.0, "v": 140.0, "visible": True},
+                           {"direction": "right", "visible": False}]}
+    assert oracle_frame_targets(row).tolist() == [1.0, -1.0, 0.0]
+    assert oracle_frame_targets(row, mirrored=True).tolist() == [1.0, 0.0, -1.0]
+    assert oracle_frame_targets({"affordances": []}).tolist() == [-1.0, -1.0, -1.0]   # a dead end
+
+    class Store:
+        drives = [SimpleNamespace(truth=[row])]
+
+        def image(self, d, f):
+            return np.zeros((314, 628, 3), np.uint8)
+
+    left = CLASSES.index("left")   # the label names left; the truth does not
+    ex = Example(0, 0, PartialLabel(left, 100.0, 150.0, 0.0), absent=(CLASSES.index("straight"),))
+    _, y = ViewSampler(Store(), [ex], 224, mirror=True, oracle=True).full_batch(np.random.default_rng(2), 40)
+    rows = {tuple(r) for r in y.tolist()}
+    assert rows == {(1.0, -1.0, 0.0), (1.0, 0.0, -1.0)}
+
+
 def test_extra_anchor_cuts_views_around_another_drives_direction():
     """extra_anchor=1: a frame with an extra has every view cut around that extra, which is the
     view's class (top-1, +1 in S / P, -1 in N, its own distance on S); the frame's own direction

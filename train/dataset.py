@@ -117,6 +117,18 @@ def oracle_targets(view, truth_row: dict, assigned: int, mirror_width=None, zone
             ml[k] = zone_target(view.box, *present[k], zone_hw)
 
 
+def oracle_frame_targets(truth_row: dict, mirrored: bool = False) -> np.ndarray:
+    """(K,) frame-level targets from the frame's truth (the oracle of a whole frame): +1 for a
+    direction listed with a visible centre, 0 (unknown) for one listed but invisible, -1 for one
+    not listed.  mirrored: the frame was mirrored (left <-> right)."""
+    y = np.full(len(CLASSES), -1.0, np.float32)
+    for a in truth_row.get("affordances", []):
+        if a["direction"] in CLASSES:
+            k = CLASSES.index(a["direction"])
+            y[mirror_class(k) if mirrored else k] = 1.0 if a.get("visible", True) else 0.0
+    return y
+
+
 def to_tensor(views_bgr, mean, std) -> torch.Tensor:
     """List of (S, S, 3) uint8 BGR -> (N, 3, S, S) float, RGB, normalised with mean / std."""
     x = np.stack(views_bgr)[..., ::-1].astype(np.float32) / 255.0    # (N, S, S, 3) RGB 0..1
@@ -243,17 +255,22 @@ class ViewSampler:
         augmentation only, as for a standard view; no frame statistics: a whole frame is
         normalised with its own, as at run time.  Measured on the demo campus: it fits the
         absences and misses more positives (docs/benchmarks.md, "What the net gets wrong on a
-        drive it trained on"); off by default.  -> (x (N, 3, H, W), ml targets (N, K))."""
+        drive it trained on"); off by default.  With the oracle the targets are the frame's truth
+        instead (oracle_frame_targets).  -> (x (N, 3, H, W), ml targets (N, K))."""
         frames, ml = [], np.zeros((n, len(CLASSES)), np.float32)
         for i in range(n):
             ex = self._draw_example(rng)
             img = self.store.image(ex.drive, ex.frame)
             own, located, absent = ex.label.cls, [e.cls for e in ex.extras], list(ex.absent)
-            if self.mirror and rng.random() < 0.5:
+            mirrored = self.mirror and rng.random() < 0.5
+            if mirrored:
                 img, own = mirror_image(img), mirror_class(own)
                 located, absent = [mirror_class(k) for k in located], [mirror_class(k) for k in absent]
-            ml[i, absent] = -1.0
-            ml[i, [own, *located]] = 1.0   # (crossdrive never lists a located direction as absent)
+            if self.oracle:
+                ml[i] = oracle_frame_targets(self.store.drives[ex.drive].truth[ex.frame], mirrored)
+            else:
+                ml[i, absent] = -1.0
+                ml[i, [own, *located]] = 1.0   # (crossdrive never lists a located direction as absent)
             if self.augmenter_fixed is not None:
                 params = self.augmenter_fixed.sample(rng, img.shape)
                 img, _ = self.augmenter_fixed.apply(np.ascontiguousarray(img), params)

@@ -31,7 +31,8 @@ def add_arguments(p):
     p.add_argument("--zone-negatives", action="store_true",
                    help="S / P views: the cells outside the safe zone are negative for the assigned class")
     p.add_argument("--oracle-truth", action="store_true",
-                   help="upper bound for comparisons: fill the unknown classes from the drives' truth.jsonl")
+                   help="upper bound for comparisons: fill the unknown classes from the drives' truth.jsonl "
+                        "(whole frames of --full-frames: the frame's truth)")
     p.add_argument("--pu-prior", type=float, default=0.0,
                    help="> 0: treat unknown classes as positive-unlabelled with this prior (nnPU); 0: the paper's loss")
     p.add_argument("--ml-pos-weight", type=float, default=1.0, metavar="W",
