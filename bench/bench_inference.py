@@ -247,6 +247,26 @@ def ab_rows(files: dict, label: str, repeats: int, rounds: int) -> tuple:
     return rows, loads
 
 
+def ab_main(argv, doc: str, script: str, build, net_label: str, variant: str, repeats: int = 60) -> int:
+    """The whole of a baseline-vs-variant bench (bench_photometric.py, bench_mirror.py): parse
+    --repeats / --rounds, build {("base" | "variant", precision): path} in a temporary folder
+    with build(folder), time the pairs (ab_rows) and print the table with machine and command."""
+    ap = argparse.ArgumentParser(description=doc.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=repeats, help="frames per file and process")
+    ap.add_argument("--rounds", type=int, default=3, help="processes per precision")
+    args = ap.parse_args(argv)
+    loads = [os.getloadavg()[0]]
+    with tempfile.TemporaryDirectory(prefix=f"{Path(script).stem}-") as folder:
+        rows, seen = ab_rows(build(Path(folder)), net_label, args.repeats, args.rounds)
+        loads += seen
+    cmd = f"python bench/{Path(script).name} " + " ".join(argv if argv is not None else sys.argv[1:])
+    print(f"Machine: {cpu_line()}; load average {min(loads):.1f}..{max(loads):.1f}. {time.strftime('%Y-%m-%d')}.\n"
+          f"Command: `{cmd.strip()}`\n\n"
+          f"| file | plain (baseline): CPU ms median / p90 | {variant}: CPU ms median / p90 "
+          "| difference | frames each |\n|---|---|---|---|---|\n" + "\n".join(rows))
+    return 0
+
+
 def percentile(xs, q):
     import numpy as np
 

@@ -11,11 +11,7 @@ normalising one, CPU ms per frame median / p90 and the difference.
 """
 from __future__ import annotations
 
-import argparse
-import os
 import sys
-import tempfile
-import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -35,20 +31,7 @@ def build(folder: Path) -> dict:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--repeats", type=int, default=60, help="frames per file and process")
-    ap.add_argument("--rounds", type=int, default=3, help="processes per precision")
-    args = ap.parse_args(argv)
-    loads = [os.getloadavg()[0]]
-    with tempfile.TemporaryDirectory(prefix="bench-photometric-") as folder:
-        rows, seen = bi.ab_rows(build(Path(folder)), NET[0], args.repeats, args.rounds)
-        loads += seen
-    cmd = "python bench/bench_photometric.py " + " ".join(argv if argv is not None else sys.argv[1:])
-    print(f"Machine: {bi.cpu_line()}; load average {min(loads):.1f}..{max(loads):.1f}. {time.strftime('%Y-%m-%d')}.\n"
-          f"Command: `{cmd.strip()}`\n\n"
-          "| file | plain (baseline): CPU ms median / p90 | `--photometric-norm standardise`: CPU ms median / p90 "
-          "| difference | frames each |\n|---|---|---|---|---|\n" + "\n".join(rows))
-    return 0
+    return bi.ab_main(argv, __doc__, __file__, build, NET[0], "`--photometric-norm standardise`", repeats=60)
 
 
 if __name__ == "__main__":
