@@ -141,7 +141,7 @@ def _doc(cfg, input_hw) -> str:
 
 def _check_fp32(path, layout, model, input_hw, log) -> dict:
     sess = verify.session(path)
-    sizes = [(224, 224), tuple(input_hw), verify.ODD_SIZE]
+    sizes = verify.check_sizes(model.cfg.view_size, input_hw)
     diffs = verify.check_against_torch(sess, layout, model, sizes)
     log("check ONNX Runtime vs torch: " + ", ".join(f"{k} max |diff| {v:.1e}" for k, v in diffs.items())
         + f" (limit {verify.ATOL_FP32:g})")
@@ -170,15 +170,15 @@ def _int8(fp32_path, int8_path, layout, grid_note, model, input_hw, calib, eval_
 
     stamp({"calibration_drives": [Path(p).name for p in calib]})
     sess = verify.session(int8_path)
-    verify.check_outputs_sane(sess, layout, model, [(224, 224), tuple(input_hw), verify.ODD_SIZE])
+    sizes = verify.check_sizes(model.cfg.view_size, input_hw)
+    verify.check_outputs_sane(sess, layout, model, sizes)
     if verify.per_frame_statistics(model):  # the crop's reference is torch in fp32: see export/verify.py
         sliding = {"skipped": "per-frame photometric statistics; checked on the fp32 file against torch"}
         window = "sliding window checked on the fp32 file (per-frame statistics)"
     else:
         sliding = verify.check_sliding_window(sess, layout, model, input_hw, verify.receptive_margin(model))
         window = "sliding window max |diff| " + ", ".join(f"{f['max_diff']:.1e}" for f in sliding["frames"])
-    log("int8: outputs finite with the right shapes at 224x224, "
-        f"{input_hw[0]}x{input_hw[1]}, {verify.ODD_SIZE[0]}x{verify.ODD_SIZE[1]}; {window}")
+    log("int8: outputs finite with the right shapes at " + ", ".join(f"{h}x{w}" for h, w in sizes) + f"; {window}")
     where = ", ".join(Path(p).name for p in eval_drives)
     acc32 = quantize.direction_accuracy(fp32_path, eval_drives)
     acc8 = quantize.direction_accuracy(int8_path, eval_drives)

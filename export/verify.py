@@ -29,6 +29,14 @@ import numpy as np
 from runtime.errors import TraceNetError
 
 ODD_SIZE = (250, 410)   # pad 6 rows, 26 columns of which the last is partial
+
+
+def check_sizes(view: int, input_hw) -> list:
+    """The frame sizes every export is checked at: one view, the declared input, and an odd
+    size that needs top padding and ends in a partial column (ODD_SIZE for 224-pixel views;
+    as much larger for larger views)."""
+    odd = (ODD_SIZE[0] + view - 224, ODD_SIZE[1] + view - 224)
+    return [(view, view), tuple(input_hw), odd]
 ATOL_FP32 = 1e-4
 
 

@@ -183,6 +183,18 @@ def test_mirror_average_moves_each_max_to_the_mean_of_the_image_and_its_mirror(c
         np.testing.assert_allclose(fused_dist, dist, atol=1e-4)
 
 
+def test_a_larger_view_exports_and_is_checked_at_its_own_sizes(tmp_path):
+    """--view-size 288: the distance head spans 288 pixels; the export checks one view, the
+    declared frame and an odd size no smaller than the view, and the file says so."""
+    ckpt = tiny_checkpoint(tmp_path / "v288.pt", view_size=288)
+    report = export_checkpoint(ckpt, tmp_path / "v288.onnx", (314, 628), log=lambda line: None)
+    assert set(report["fp32"]["torch_max_diff"]) == {"288x288", "314x628", "314x474"}
+    sess = ModelSession(tmp_path / "v288.onnx", threads=1, warmup_runs=1)
+    assert sess.layout.distance.window == (288, 288) and sess.layout.provenance["view_size"] == 288
+    att, dist = sess.run(verify.probe_frame((314, 628)))
+    assert dist.shape[2:] == (20 - 18 + 1, 40 - 18 + 1)   # one distance cell per 288-pixel view
+
+
 def test_sliding_window_report_covers_both_heads(exported):
     sliding = exported[1]["fp32"]["sliding_window"]
     assert sliding["margin_cells"] == 10  # MobileNetV2's 267-pixel receptive field

@@ -227,7 +227,8 @@ def test_cli_rejects_a_non_positive_pos_weight(tmp_path):
 
 
 @pytest.mark.parametrize("option, value, message", [("--full-frames", "-1", "--full-frames must be >= 0"),
-                                                     ("--extra-anchor", "1.5", "--extra-anchor must be in [0, 1]")])
+                                                     ("--extra-anchor", "1.5", "--extra-anchor must be in [0, 1]"),
+                                                     ("--view-size", "300", "--view-size must be a multiple of 16")])
 def test_cli_rejects_bad_whole_frame_and_anchor_options(tmp_path, option, value, message):
     index = make_labelled_drives(tmp_path)
     r = subprocess.run([sys.executable, "-m", "tracenet.cli", "train", str(index), "--out", str(tmp_path / "o"),

@@ -20,6 +20,9 @@ def add_arguments(p):
     p.add_argument("--global-context", action="store_true",
                    help="add a per-image bias from the mean of all cells to every attention map (heads.ContextHead); "
                         "default off: the paper's heads, each cell on its own receptive field")
+    p.add_argument("--view-size", type=int, default=224, metavar="PX",
+                   help="side of a training view, a multiple of 16 (default 224, the paper's); the distance "
+                        "head spans one view, so the exported file reads distances for views of this size")
     p.add_argument("--epochs", type=int, default=10)
     p.add_argument("--steps", type=int, default=100, help="steps per epoch")
     p.add_argument("--batch", type=int, default=32, help="views per step and process")
@@ -78,6 +81,8 @@ def run(args) -> int:
         raise ValueError(f"--ml-pos-weight must be positive, got {args.ml_pos_weight}")
     if not 0.0 <= args.extra_anchor <= 1.0:
         raise ValueError(f"--extra-anchor must be in [0, 1], got {args.extra_anchor}")
+    if args.view_size % 16 or args.view_size <= 160:
+        raise ValueError(f"--view-size must be a multiple of 16 larger than the 90x160 safe zone, got {args.view_size}")
     if args.full_frames < 0:
         raise ValueError(f"--full-frames must be >= 0, got {args.full_frames}")
     if args.ema and not 0.0 < args.ema < 1.0:
@@ -85,7 +90,7 @@ def run(args) -> int:
     pretrained = None if args.pretrained in (None, "none") else args.pretrained
     model = {"backbone": args.backbone, "width_mult": args.width, "pretrained": pretrained,
              "trunk_blocks": args.trunk_blocks, "photometric_norm": args.photometric_norm,
-             "global_context": args.global_context}
+             "global_context": args.global_context, "view_size": args.view_size}
     cfg = TrainConfig(labels=str(labels), out=args.out, epochs=args.epochs, steps_per_epoch=args.steps,
                       batch_size=args.batch, lr=args.lr, seed=args.seed, straight_keep=args.straight_keep,
                       class_balanced=not args.no_balance, views=args.views, branches=args.branches,
