@@ -29,6 +29,7 @@ import numpy as np
 from runtime.errors import TraceNetError
 
 ODD_SIZE = (250, 410)   # pad 6 rows, 26 columns of which the last is partial
+ATOL_FP32 = 1e-4
 
 
 def check_sizes(view: int, input_hw) -> list:
@@ -37,7 +38,6 @@ def check_sizes(view: int, input_hw) -> list:
     as much larger for larger views)."""
     odd = (ODD_SIZE[0] + view - 224, ODD_SIZE[1] + view - 224)
     return [(view, view), tuple(input_hw), odd]
-ATOL_FP32 = 1e-4
 
 
 class ExportCheckError(TraceNetError):
