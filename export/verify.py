@@ -1,8 +1,8 @@
 """The checks every export runs on the file it is about to deliver (export/onnx_export.py).
 
 1. ONNX Runtime against torch (``TraceNet.infer`` on the training preprocessing,
-   train.dataset.to_tensor) on the same uint8 frames at 224x224, the declared input size and
-   an odd size: same output shapes, max |difference| <= 1e-4 in fp32.  The odd size has a
+   train.dataset.to_tensor) on the same uint8 frames at one view (224x224), the declared input
+   size and an odd size (check_sizes): same output shapes, max |difference| <= 1e-4 in fp32.  The odd size has a
    height that needs top padding and a width that is not a multiple of 16, so a pad or a crop
    frozen at the tracing size shows up here.
 2. Sliding-window equivalence, on the ONNX file alone: the full frame's outputs at a cell equal
