@@ -71,7 +71,7 @@ def run(args) -> int:
         labels = labels / "labels-index.json"
     if not labels.is_file():
         raise FileNotFoundError(f"{labels}: no labels index (run `tracenet label` first)")
-    from train.model.config import PHOTOMETRIC_MODES
+    from train.model.config import PHOTOMETRIC_MODES, TraceNetConfig
 
     if args.photometric_norm not in PHOTOMETRIC_MODES:
         raise ValueError(f"--photometric-norm '{args.photometric_norm}': use {', '.join(PHOTOMETRIC_MODES)}")
@@ -81,8 +81,10 @@ def run(args) -> int:
         raise ValueError(f"--ml-pos-weight must be positive, got {args.ml_pos_weight}")
     if not 0.0 <= args.extra_anchor <= 1.0:
         raise ValueError(f"--extra-anchor must be in [0, 1], got {args.extra_anchor}")
-    if args.view_size % 16 or args.view_size <= 160:
-        raise ValueError(f"--view-size must be a multiple of 16 larger than the 90x160 safe zone, got {args.view_size}")
+    zone_h, zone_w = TraceNetConfig.safe_zone_hw
+    if args.view_size % 16 or args.view_size <= max(zone_h, zone_w):
+        raise ValueError(f"--view-size must be a multiple of 16 larger than the {zone_h}x{zone_w} safe zone, "
+                         f"got {args.view_size}")
     if args.full_frames < 0:
         raise ValueError(f"--full-frames must be >= 0, got {args.full_frames}")
     if args.ema and not 0.0 < args.ema < 1.0:
