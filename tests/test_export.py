@@ -139,23 +139,50 @@ def test_the_runtime_session_matches_torch_at_every_size(exported, net):
     assert len(sess.infer(verify.probe_frame((314, 628)))) == 3
 
 
+def export_with_term(tmp_path, name, term, std, **overrides):
+    """A tiny net whose optional, zero-initialised term (the parameter `term(net)` returns) is
+    given random weights, exported at 314x628 -> (net, its session, the export report)."""
+    ckpt = tiny_checkpoint(tmp_path / f"{name}.pt", **overrides)
+    net = load_checkpoint(ckpt)[0]
+    torch.nn.init.normal_(term(net), 0.0, std)
+    save_checkpoint(ckpt, net, net.cfg, epoch=2, extra={"train_config": {}, "val": {}})
+    report = export_checkpoint(ckpt, tmp_path / f"{name}.onnx", (314, 628), log=lambda line: None)
+    return net, ModelSession(tmp_path / f"{name}.onnx", threads=1, warmup_runs=1), report
+
+
+def torch_attention(net, img):
+    with torch.no_grad():
+        return net.infer(to_tensor([img], net.cfg.mean, net.cfg.std))[0].numpy()
+
+
 def test_global_context_exports_and_matches_torch_at_every_size(tmp_path):
     """The per-image context term is a ReduceMean and a 1x1 conv in the graph, computed on
     whatever size the robot feeds: ONNX Runtime matches torch at each."""
-    ckpt = tiny_checkpoint(tmp_path / "ctx.pt", global_context=True)
-    net = load_checkpoint(ckpt)[0]
-    torch.nn.init.normal_(net.context.net.weight, 0.0, 0.5)
-    save_checkpoint(ckpt, net, net.cfg, epoch=2, extra={"train_config": {}, "val": {}})
-    out = tmp_path / "ctx.onnx"
-    export_checkpoint(ckpt, out, (314, 628), log=lambda line: None)
-    sess = ModelSession(out, threads=1, warmup_runs=1)
+    net, sess, _ = export_with_term(tmp_path, "ctx", lambda n: n.context.net.weight, 0.5, global_context=True)
     assert sess.layout.provenance["global_context"] is True
     for h, w in SIZES:
         img = verify.probe_frame((h, w), seed=h + w)
-        att, _ = sess.run(img)
+        assert np.abs(sess.run(img)[0] - torch_attention(net, img)).max() <= 1e-4
+
+
+def test_row_position_exports_and_matches_torch_at_every_size(tmp_path):
+    """--row-position: each cell's height above the bottom is computed in the graph from the
+    size the robot feeds (a Range over the rows, not the tracing size's constants): ONNX Runtime
+    matches torch at each size, and the export's sliding-window check passes."""
+    net, sess, report = export_with_term(tmp_path, "rows", lambda n: n.attention.row_weight, 0.2,
+                                         row_position=True)
+    assert report["fp32"]["sliding_window"]["frames"]
+    assert sess.layout.provenance["row_position"] is True
+    for h, w in SIZES:
+        img = verify.probe_frame((h, w), seed=h + w)
+        att = sess.run(img)[0]
+        assert np.abs(att - torch_attention(net, img)).max() <= 1e-4
         with torch.no_grad():
-            ta, _ = net.infer(to_tensor([img], net.cfg.mean, net.cfg.std))
-        assert np.abs(att - ta.numpy()).max() <= 1e-4
+            kept = net.attention.row_weight.clone()
+            net.attention.row_weight.zero_()
+            without = torch_attention(net, img)
+            net.attention.row_weight.copy_(kept)
+        assert np.abs(att - without).max() > 1e-2   # the row term is in the file
 
 
 def test_mirror_average_moves_each_max_to_the_mean_of_the_image_and_its_mirror(ckpt, exported, tmp_path):

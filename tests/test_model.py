@@ -365,3 +365,26 @@ def test_mobilenetv2_loads_a_torchvision_state_dict(tmp_path):
     loaded = build_model(TraceNetConfig(backbone="mobilenetv2", pretrained=str(tmp_path / "mobilenet_v2.pth")))
     for k, v in loaded.backbone.state_dict().items():
         assert torch.equal(v, sd[k]), k
+
+
+def test_row_position_starts_as_the_paper_head_and_follows_the_frame_bottom():
+    """--row-position: zero-initialised, the maps are the paper head's; with trained (here random)
+    row weights, a crop that shares the frame's bottom edge needs nothing to match the full
+    frame, and one cut above it matches only when told its lift (the sampler's targets["lift"])."""
+    plain, rows = model("mobilenetv2"), model("mobilenetv2", row_position=True)
+    rows.load_state_dict({**rows.state_dict(), **plain.state_dict()}, strict=True)
+    margin = margin_cells("mobilenetv2")
+    x = torch.randn(1, 3, 16 * (2 * margin + 8), 768)                 # (448, 768)
+    y0, x0, h, w = 32, 64, 16 * (2 * margin + 4), 480                 # bottom 32 px above the frame's
+    with torch.no_grad():
+        assert torch.equal(plain(x)["attention"], rows(x)["attention"])
+        torch.nn.init.normal_(rows.attention.row_weight, 0.0, 0.1)
+        full = rows(x)["attention"]
+        assert (full - plain(x)["attention"]).abs().max() > 1e-2       # the term moves the maps
+        bottom = rows(x[..., y0 + 32:, x0:x0 + w])["attention"]        # shares the bottom edge
+        lifted = rows(x[..., y0:y0 + h, x0:x0 + w], lift=torch.tensor([32.0]))["attention"]
+        unlifted = rows(x[..., y0:y0 + h, x0:x0 + w])["attention"]
+    interior_equal(full, bottom, (y0 + 32) // 16, x0 // 16, margin)
+    interior_equal(full, lifted, y0 // 16, x0 // 16, margin)
+    with pytest.raises(AssertionError):
+        interior_equal(full, unlifted, y0 // 16, x0 // 16, margin)

@@ -256,3 +256,29 @@ def test_batchnorm_frozen_neither_uses_nor_updates_batch_statistics():
     assert net[1].training and not net[2].training             # modes restored as they were
     net(x)
     assert not torch.equal(net[1].running_mean, before)        # outside the block: train mode again
+
+
+def test_whole_frames_only_oracle_trains_on_every_truth_frame(tmp_path, capsys):
+    """--oracle-truth --batch 0 --full-frames N: no views, every frame of the training drives
+    (labelled or not) on its truth, the multi-label branch only; without --full-frames, refused."""
+    from train.dataset import FrameStore, truth_examples
+    from train.labels.labelset import read_labels
+
+    make_labelled_drives(tmp_path, truth=True, unlabelled_tail=3)
+    plain = train(cfg(tmp_path, "plain", epochs=1), progress=False)
+    whole = train(cfg(tmp_path, "whole", epochs=1, batch_size=0, full_frames=2, oracle=True), progress=False)
+    rows = list(csv.DictReader(open(tmp_path / "whole" / "metrics.csv")))
+    assert float(rows[0]["loss_ml"]) > 0 and rows[0]["loss_distance"] == "" and rows[0]["loss_top1"] == ""
+    a, b = weights(plain), weights(whole)
+    assert any(not torch.equal(a[k], b[k]) for k in a if k.startswith("attention."))
+    labelled = sum(len(r) for _, r in read_labels(tmp_path / "labels" / "labels-index.json"))
+    drives = FrameStore([p for p, _ in read_labels(tmp_path / "labels" / "labels-index.json")]).drives
+    pool = truth_examples(drives, range(len(drives)), skip={(0, 0)})   # the tiny run validates on nothing
+    assert len(pool) == sum(len(d.truth) for d in drives) - 1 > labelled   # unlabelled frames are in the pool
+    import re
+
+    used = int(re.search(r"whole frames from (\d+) frames of the training drives on their truth",
+                         capsys.readouterr().out).group(1))
+    assert labelled < used <= len(pool) + 1   # every frame but the validation frames
+    with pytest.raises(ValueError, match="--batch 0 trains on whole frames only"):
+        train(cfg(tmp_path, "none", batch_size=0), progress=False)

@@ -368,3 +368,36 @@ def test_extra_anchor_cuts_views_around_another_drives_direction():
     assert set(t0["top1"].tolist()) <= {straight, -1}
     with pytest.raises(ValueError, match="extra_anchor"):
         ViewSampler(Store(), [ex], 224, extra_anchor=1.5)
+
+
+def test_each_view_carries_its_lift_above_the_frame_bottom():
+    """targets["lift"]: pixels from the view's bottom edge down to the frame's, moved by the
+    geometric jitter's vertical shift (the content came from that much higher up)."""
+    from train.augment import Augmenter
+    from train.dataset import Example, ViewSampler
+
+    class Store:
+        def image(self, d, f):
+            return np.full((314, 628, 3), 90, np.uint8)
+
+    rng = np.random.default_rng(0)
+    exs = [Example(0, i, PartialLabel(c, float(rng.uniform(100, 528)), 150.0, 5.0))
+           for i, c in enumerate((0, 1, 2) * 4)]
+    plain = ViewSampler(Store(), exs, 224, mirror=False)
+    seen_above = False
+    for seed in range(4):
+        r = np.random.default_rng(seed)
+        _, t, kinds = plain.batch(r, 12)
+        for i, k in enumerate(kinds):
+            lift = float(t["lift"][i])
+            assert 0.0 <= lift <= 314 - 224
+            if k == "S":
+                assert lift == 0.0   # a standard view reaches the bottom
+            seen_above |= lift > 0
+    assert seen_above
+    jittered = ViewSampler(Store(), exs, 224, mirror=False, augmenter=Augmenter("strong"))
+    _, t, kinds = jittered.batch(np.random.default_rng(5), 48)
+    s = np.array([k == "S" for k in kinds])
+    assert (t["lift"][s] == 0).all()                            # no geometry on standard views
+    off_grid = t["lift"][~s] % 1 != 0
+    assert off_grid.any() and (t["lift"][~s] > -0.06 * 224).all()  # jitter shifts by up to 5 %

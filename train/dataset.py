@@ -34,6 +34,8 @@ class Example:
     label: PartialLabel
     extras: tuple = ()  # PartialLabel of directions other drives took here (train/labels/crossdrive.py)
     absent: tuple = ()  # class indices no drive took here: known negatives in every view
+    teacher: tuple = () # whole frames only: (K,) targets from a trained net (train/teacher.py), overridden by the above
+    pseudo: bool = False  # the frame has no label: `label` is the teacher's likeliest class, for balancing only
 
 
 class FrameStore:
@@ -65,6 +67,48 @@ def examples_from_labels(index_path):
             examples.append(Example(d, int(r["frame"]), PartialLabel.from_direction(
                 r["direction"], r["u"], r["v"], r["distance_m"]), extras, absent))
     return paths, examples
+
+
+def truth_examples(drives, drive_ids, skip=frozenset()) -> list:
+    """Every frame of these drives that has a truth row, as an Example classed by truth's
+    action: the pool of the whole-frame oracle (`tracenet train --oracle-truth --batch 0
+    --full-frames N`).  Unlabelled frames are in it too (drive ends, late in a turn), since the
+    decoder meets them; the label's centre and distance are unused there.  skip: (drive, frame)
+    pairs left out (the validation frames)."""
+    out = []
+    for d in drive_ids:
+        for i, row in enumerate(drives[d].truth or []):
+            if row["action"] in CLASSES and (d, i) not in skip:
+                out.append(Example(d, i, PartialLabel.from_direction(row["action"], 0.0, 0.0, 0.0)))
+    return out
+
+
+def teacher_examples(labelled, drive_ids, scores, lo: float, hi: float, skip=frozenset()) -> list:
+    """Every frame of these drives as a whole-frame Example carrying the teacher's targets
+    (train/teacher.py): a labelled frame keeps its label, extras and absences (which override
+    the teacher in `ViewSampler.full_batch`); an unlabelled one is `pseudo`, classed by the
+    teacher's likeliest direction.  scores: per drive id, (F, K) teacher probabilities.
+    skip: (drive, frame) pairs left out (the validation frames)."""
+    from train.teacher import frame_targets
+
+    by_frame = {(e.drive, e.frame): e for e in labelled}
+    out = []
+    for d in drive_ids:
+        y = frame_targets(scores[d], lo, hi)   # (F, K)
+        for i in range(len(y)):
+            if (d, i) in skip:
+                continue
+            ex = by_frame.get((d, i))
+            if ex is None:
+                ex = Example(d, i, PartialLabel(int(np.argmax(scores[d][i])), 0.0, 0.0, 0.0), pseudo=True)
+            out.append(replace(ex, teacher=tuple(float(t) for t in y[i])))
+    return out
+
+
+def _by_class(examples) -> list:
+    """Indices of the examples of each class (the class-balanced draw)."""
+    cls = np.array([e.label.cls for e in examples], dtype=int)
+    return [np.flatnonzero(cls == c) for c in range(len(CLASSES))]
 
 
 def zone_target(view_box, u: float, v: float, zone_hw=(90, 160)) -> float:
@@ -141,7 +185,8 @@ class ViewSampler:
 
     def __init__(self, store: FrameStore, examples, view_size=224, kinds=KINDS, mirror=True,
                  class_balanced=True, augmenter=None, mean=(0.485, 0.456, 0.406), std=(0.229, 0.224, 0.225),
-                 zone_negatives=None, zone_hw=(90, 160), oracle=False, frame_stats=False, extra_anchor=0.0):
+                 zone_negatives=None, zone_hw=(90, 160), oracle=False, frame_stats=False, extra_anchor=0.0,
+                 frame_examples=None):
         """frame_stats: also return each view's frame statistics (targets["frame_stats"], (N, 2, 3)),
         for a model with per-frame photometric normalisation (train/model/photometric.py); the
         statistics are those of the whole frame under the view's photometric augmentation.
@@ -153,10 +198,15 @@ class ViewSampler:
         (drawn evenly) instead of its own direction: that extra is then the view's assigned class
         (its S / P / N view, top-1 and, on an S view, its distance from the other drive's track),
         and the frame's own direction becomes a located extra.  As that other drive's own frame
-        at this place would be labelled; 0 (default): views follow the frame's own direction."""
+        at this place would be labelled; 0 (default): views follow the frame's own direction.
+        frame_examples: the pool `full_batch` draws whole frames from (truth_examples,
+        teacher_examples); default: the views' examples."""
         if not examples:
             raise ValueError("no labelled frames to train on")
         self.store, self.examples, self.size = store, list(examples), view_size
+        self.frame_examples = list(frame_examples) if frame_examples is not None else self.examples
+        if not self.frame_examples:
+            raise ValueError("no whole frames to train on")
         self.kinds, self.mirror, self.augmenter = tuple(kinds), mirror, augmenter
         # Standard views carry the distance target, which rests on the camera's fixed geometry:
         # they get the photometric part of the augmentation only, never shift / scale / roll.
@@ -169,8 +219,8 @@ class ViewSampler:
         if not 0.0 <= extra_anchor <= 1.0:
             raise ValueError(f"extra_anchor {extra_anchor}: must lie in [0, 1]")
         self.extra_anchor = float(extra_anchor)
-        cls = np.array([e.label.cls for e in self.examples])
-        self.by_class = [np.flatnonzero(cls == c) for c in range(len(CLASSES))]
+        self.by_class = _by_class(self.examples)
+        self.frames_by_class = _by_class(self.frame_examples)
         self.class_balanced = class_balanced
 
     def _frame_statistics(self, img, params) -> np.ndarray:
@@ -186,15 +236,16 @@ class ViewSampler:
     def class_counts(self) -> dict:
         return {name: int(len(ix)) for name, ix in zip(CLASSES, self.by_class)}
 
-    def _draw_example(self, rng) -> Example:
+    def _draw_example(self, rng, whole_frame: bool = False) -> Example:
+        pool, by_class = (self.frame_examples, self.frames_by_class) if whole_frame else (self.examples, self.by_class)
         if self.class_balanced:
-            present = [ix for ix in self.by_class if len(ix)]
+            present = [ix for ix in by_class if len(ix)]
             ix = present[rng.integers(len(present))]
-            return self.examples[int(ix[rng.integers(len(ix))])]
-        return self.examples[int(rng.integers(len(self.examples)))]
+            return pool[int(ix[rng.integers(len(ix))])]
+        return pool[int(rng.integers(len(pool)))]
 
     def batch(self, rng, n: int):
-        crops, views, outside, stats = [], [], [], []
+        crops, views, outside, stats, lifts = [], [], [], [], []
         while len(views) < n:
             ex = self._draw_example(rng)
             img, label, extras, absent = self.store.image(ex.drive, ex.frame), ex.label, ex.extras, ex.absent
@@ -224,10 +275,14 @@ class ViewSampler:
                 zx0, zy0, zx1, zy1 = safe_zone(img.shape[:2], label, self.zone_hw)
                 zone = np.array([[zx0, zy0], [zx1, zy0], [zx0, zy1], [zx1, zy1]], float) - (view.x0, view.y0)
             params = None
+            # pixels from the view's bottom edge down to the frame's (TraceNet.cell_rows)
+            lift = float(img.shape[0] - (view.y0 + view.size))
             if self.augmenter is not None:
                 aug = self.augmenter_fixed if view.kind == "S" else self.augmenter
                 params = aug.sample(rng, pixels.shape)
                 pixels, zone = aug.apply(np.ascontiguousarray(pixels), params, zone)  # the zone moves with the pixels
+                if params.geometric is not None:
+                    lift += params.geometric[2]   # content moved down by dy came from dy higher up the frame
             if self.frame_stats:
                 stats.append(self._frame_statistics(img, params))
             if zone is not None:
@@ -238,7 +293,9 @@ class ViewSampler:
                 outside.append(None)
             crops.append(np.ascontiguousarray(pixels))
             views.append(view)
+            lifts.append(lift)
         stacked = stack_targets(views, outside if self.zone_negatives is not None else None)
+        stacked["lift"] = np.asarray(lifts, np.float32)   # (N,)
         if self.frame_stats:
             stacked["frame_stats"] = np.stack(stats)  # (N, 2, 3)
         targets = {k: torch.from_numpy(v) for k, v in stacked.items()}
@@ -256,10 +313,11 @@ class ViewSampler:
         normalised with its own, as at run time.  Measured on the demo campus: it fits the
         absences and misses more positives (docs/benchmarks.md, "What the net gets wrong on a
         drive it trained on"); off by default.  With the oracle the targets are the frame's truth
-        instead (oracle_frame_targets).  -> (x (N, 3, H, W), ml targets (N, K))."""
+        instead (oracle_frame_targets); with a teacher (Example.teacher) its targets fill the
+        entries the trajectory leaves unknown.  -> (x (N, 3, H, W), ml targets (N, K))."""
         frames, ml = [], np.zeros((n, len(CLASSES)), np.float32)
         for i in range(n):
-            ex = self._draw_example(rng)
+            ex = self._draw_example(rng, whole_frame=True)
             img = self.store.image(ex.drive, ex.frame)
             own, located, absent = ex.label.cls, [e.cls for e in ex.extras], list(ex.absent)
             mirrored = self.mirror and rng.random() < 0.5
@@ -269,8 +327,10 @@ class ViewSampler:
             if self.oracle:
                 ml[i] = oracle_frame_targets(self.store.drives[ex.drive].truth[ex.frame], mirrored)
             else:
+                for k, t in enumerate(ex.teacher):
+                    ml[i, mirror_class(k) if mirrored else k] = t
                 ml[i, absent] = -1.0
-                ml[i, [own, *located]] = 1.0   # (crossdrive never lists a located direction as absent)
+                ml[i, [*located] if ex.pseudo else [own, *located]] = 1.0   # (crossdrive never lists a located direction as absent)
             if self.augmenter_fixed is not None:
                 params = self.augmenter_fixed.sample(rng, img.shape)
                 img, _ = self.augmenter_fixed.apply(np.ascontiguousarray(img), params)

@@ -26,7 +26,7 @@ import torch
 
 from runtime.files import atomic_path, atomic_write_text
 from train.checkpoint import read_payload, save_checkpoint, unwrap
-from train.dataset import FrameStore, ViewSampler, examples_from_labels
+from train.dataset import FrameStore, ViewSampler, examples_from_labels, teacher_examples, truth_examples
 from train.ema import WeightAverage
 from train.losses import TraceNetLoss
 from train.model.config import CLASSES, TraceNetConfig
@@ -52,10 +52,14 @@ class TrainConfig:
     zone_negatives: bool = False     # S / P views: cells outside the safe zone negative for the class
     zone_margin: float = 16.0        # ... pixels the zone grows by before that (edge cells stay unknown)
     oracle: bool = False             # upper bound only: unknown ml entries filled from truth.jsonl
+    teacher: str = ""                # whole frames: targets from this exported net where the labels are silent (train/teacher.py)
+    teacher_band: tuple = (0.1, 0.9) # ... its probability <= lo -> -1, >= hi -> +1, between unknown
+    init: str = ""                   # start from this checkpoint's weights and model args (fresh optimiser and schedule)
     pu_prior: float = 0.0            # > 0: nnPU risk on the unknown multi-label entries (losses.pu_risk)
     ml_pos_weight: float = 1.0       # multi-label positives weigh this much (losses.multilabel_loss)
     extra_anchor: float = 0.0        # probability a frame with extras has its view cut around one (ViewSampler)
-    full_frames: int = 0             # whole frames per step beside the views, multi-label only (ViewSampler.full_batch)
+    full_frames: int = 0             # whole frames per step beside the views, multi-label only (ViewSampler.full_batch);
+                                     # with batch_size 0 the only input (whole frames only)
     augment: str = "light"           # train.augment preset: none / light / strong
     val_fraction: float = 0.1        # labelled frames held out (by contiguous blocks) for validation
     threads: int = 0                 # torch intra-op threads (0: leave torch's default)
@@ -203,9 +207,27 @@ def _plot_curves(csv_path, png_path):
     plt.close(fig)
 
 
+def _step(opt, total, average, model, parts, sums, counts) -> None:
+    """One optimiser step on the step's loss; the raw loss parts go into the epoch's sums."""
+    opt.zero_grad(set_to_none=True)
+    total.backward()
+    opt.step()
+    if average is not None:
+        average.update(unwrap(model))
+    for k, v in parts.items():
+        if v is not None:
+            sums[k] = sums.get(k, 0.0) + v
+            counts[k] = counts.get(k, 0) + 1
+
+
 def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path:
     world, rank = _dist_info()
-    if world > 1 and cfg.full_frames:
+    frames_only = cfg.batch_size == 0   # whole frames only: one forward pass per step, BatchNorm trains on them
+    if frames_only and cfg.full_frames < 1:
+        raise ValueError("--batch 0 trains on whole frames only: give --full-frames N (N >= 1)")
+    if cfg.teacher and (cfg.oracle or not cfg.full_frames):
+        raise ValueError("--teacher sets the targets of whole frames: give --full-frames N, and not --oracle-truth")
+    if world > 1 and cfg.full_frames and not frames_only:
         # two forward passes per step (views, whole frames) before one backward: not what
         # DistributedDataParallel's gradient hooks expect
         raise ValueError("--full-frames runs in one process only, not under torchrun")
@@ -222,10 +244,13 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path
     payload = read_payload(last) if resume and last.exists() else None
     if resume and payload is None and rank == 0:
         print(f"no checkpoint at {last}: starting fresh")
-    if payload is not None:
-        mcfg = TraceNetConfig.from_dict(dict(payload["model_args"]))
+    start = read_payload(cfg.init) if cfg.init and payload is None else None
+    if payload is not None or start is not None:
+        mcfg = TraceNetConfig.from_dict(dict((payload or start)["model_args"]))
     torch.manual_seed(cfg.seed)
-    model = build_model(mcfg, load_pretrained=payload is None)
+    model = build_model(mcfg, load_pretrained=payload is None and start is None)
+    if start is not None:
+        model.load_state_dict(start["model"])
     average = None
     if payload is not None:
         # with a weight average the checkpoint's "model" is the average; the trained weights
@@ -238,6 +263,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path
         found = {drive_paths[i].name for i in held}
         raise ValueError(f"--hold-out {', '.join(sorted(set(cfg.hold_out) - found))}: no such drive in {cfg.labels}")
     examples = [e for e in examples if e.drive not in held]
+    labelled = examples
     keep = downsample_straight([e.label.cls for e in examples], cfg.straight_keep, cfg.seed)
     examples = [examples[i] for i in keep]
     train_ex, val_ex = split_examples(examples, cfg.val_fraction, cfg.seed)
@@ -246,6 +272,22 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path
         lacking = [str(p) for p, d in zip(drive_paths, store.drives) if d.truth is None]
         if lacking:
             raise ValueError(f"oracle training needs truth.jsonl; missing in {', '.join(lacking)}")
+    frame_pool, source = None, ""
+    if cfg.teacher or (frames_only and cfg.oracle):
+        # whole frames from every frame of the training drives, labelled or not (the decoder
+        # meets them all), but none of the validation frames
+        train_drives = [d for d in range(len(drive_paths)) if d not in held]
+        skip = {(e.drive, e.frame) for e in val_ex}
+        if cfg.teacher:
+            from train.teacher import teacher_scores
+
+            scores = teacher_scores(cfg.teacher, [store.drives[d] for d in train_drives], CLASSES, out,
+                                    threads=cfg.threads or 2, show_progress=progress and rank == 0)
+            frame_pool = teacher_examples(labelled, train_drives, dict(zip(train_drives, scores)),
+                                          *cfg.teacher_band, skip)
+            source = f"teacher {cfg.teacher}"
+        else:   # the fully supervised whole-frame upper bound
+            frame_pool, source = truth_examples(store.drives, train_drives, skip), "their truth"
     augmenter = None
     if cfg.augment != "none":
         from train.augment import Augmenter
@@ -257,8 +299,9 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path
         zone_neg = (att.stride, (att.offset, att.row_offset), cfg.zone_margin)
     sampler = ViewSampler(store, train_ex, mcfg.view_size, tuple(cfg.views), True, cfg.class_balanced,
                           augmenter, mcfg.mean, mcfg.std, zone_neg, mcfg.safe_zone_hw, cfg.oracle,
-                          frame_stats=mcfg.photometric_norm != "none", extra_anchor=cfg.extra_anchor)
-    loss_fn = TraceNetLoss(cfg.branch_names(), pu_prior=cfg.pu_prior, pos_weight=cfg.ml_pos_weight)
+                          frame_stats=mcfg.photometric_norm != "none", extra_anchor=cfg.extra_anchor,
+                          frame_examples=frame_pool)
+    loss_fn = TraceNetLoss(("ml",) if frames_only else cfg.branch_names(), pu_prior=cfg.pu_prior, pos_weight=cfg.ml_pos_weight)
     # Before the optimiser exists, so its state lives where the weights do.
     # channels_last: oneDNN's depthwise convolutions are ~1.6x faster than NCHW on CPU,
     # forward and backward (measured on this machine; docs/benchmarks.md).
@@ -287,7 +330,9 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path
               f"{len(train_ex)} labelled frames {sampler.class_counts()} "
               f"({sum(1 for e in train_ex if e.extras)} with extras from other drives, "
               f"{sum(1 for e in train_ex if e.absent)} with absent directions), {len(val_ex)} held out; "
-              f"{cfg.epochs} epochs x {cfg.steps_per_epoch} steps x {cfg.batch_size} views"
+              + (f"whole frames from {len(frame_pool)} frames of the training drives on {source}; "
+                 if frame_pool is not None else "")
+              + f"{cfg.epochs} epochs x {cfg.steps_per_epoch} steps x {cfg.batch_size} views"
               + (f" + {cfg.full_frames} whole frames" if cfg.full_frames else "") + f" x {world} process(es)")
         atomic_write_text(out / "train-config.json", json.dumps(asdict(cfg), indent=2))
     csv_path = out / "metrics.csv"
@@ -313,26 +358,25 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path
             step = epoch * cfg.steps_per_epoch + s
             for g in opt.param_groups:
                 g["lr"] = lr_at(step, total_steps, cfg)
+            if frames_only:
+                xf, yf = sampler.full_batch(rng, cfg.full_frames)   # (F, 3, H, W), (F, K)
+                xf = xf.to(device).contiguous(memory_format=torch.channels_last)
+                total, parts, _ = loss_fn(ddp(xf), {"ml": yf.to(device)})
+                _step(opt, total, average, model, parts, sums, counts)
+                continue
             x, targets, _ = sampler.batch(rng, cfg.batch_size)
             x = x.to(device).contiguous(memory_format=torch.channels_last)
             targets = {k: v.to(device) for k, v in targets.items()}
             stats = targets.pop("frame_stats", None)  # (N, 2, 3) with photometric normalisation
+            lift = targets.pop("lift")                # (N,) view bottom -> frame bottom, px
             full = None
             if cfg.full_frames:
                 xf, yf = sampler.full_batch(rng, cfg.full_frames)   # (F, 3, H, W), (F, K)
                 xf = xf.to(device).contiguous(memory_format=torch.channels_last)
                 with batchnorm_frozen(model):
                     full = (ddp(xf)["ml"], yf.to(device))
-            total, parts, _ = loss_fn(ddp(x, stats), targets, full)
-            opt.zero_grad(set_to_none=True)
-            total.backward()
-            opt.step()
-            if average is not None:
-                average.update(unwrap(model))
-            for k, v in parts.items():
-                if v is not None:
-                    sums[k] = sums.get(k, 0.0) + v
-                    counts[k] = counts.get(k, 0) + 1
+            total, parts, _ = loss_fn(ddp(x, stats, lift), targets, full)
+            _step(opt, total, average, model, parts, sums, counts)
         mean = {k: sums[k] / counts[k] for k in sums}
         if rank == 0:
             shipped = average.model if average is not None else unwrap(model)   # what the checkpoint holds

@@ -20,12 +20,16 @@ def add_arguments(p):
     p.add_argument("--global-context", action="store_true",
                    help="add a per-image bias from the mean of all cells to every attention map (heads.ContextHead); "
                         "default off: the paper's heads, each cell on its own receptive field")
+    p.add_argument("--row-position", action="store_true",
+                   help="the attention head also sees each cell's height above the frame's bottom edge "
+                        "(with a fixed camera over flat ground, a distance; heads.AttentionHead); default "
+                        "off: the paper's head")
     p.add_argument("--view-size", type=int, default=224, metavar="PX",
                    help="side of a training view, a multiple of 16 (default 224, the paper's); the distance "
                         "head spans one view, so the exported file reads distances for views of this size")
     p.add_argument("--epochs", type=int, default=10)
     p.add_argument("--steps", type=int, default=100, help="steps per epoch")
-    p.add_argument("--batch", type=int, default=32, help="views per step and process")
+    p.add_argument("--batch", type=int, default=32, help="views per step and process (0 with --full-frames N: whole frames only)")
     p.add_argument("--lr", type=float, default=1e-3)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--views", default="SPN", help="view kinds for the ablations: any of S, P, N")
@@ -35,7 +39,8 @@ def add_arguments(p):
                    help="S / P views: the cells outside the safe zone are negative for the assigned class")
     p.add_argument("--oracle-truth", action="store_true",
                    help="upper bound for comparisons: fill the unknown classes from the drives' truth.jsonl "
-                        "(whole frames of --full-frames: the frame's truth)")
+                        "(whole frames of --full-frames: the frame's truth; with --batch 0, every frame of "
+                        "the training drives, labelled or not: the fully supervised whole-frame upper bound)")
     p.add_argument("--pu-prior", type=float, default=0.0,
                    help="> 0: treat unknown classes as positive-unlabelled with this prior (nnPU); 0: the paper's loss")
     p.add_argument("--ml-pos-weight", type=float, default=1.0, metavar="W",
@@ -47,6 +52,15 @@ def add_arguments(p):
     p.add_argument("--full-frames", type=int, default=0, metavar="N",
                    help="also N whole frames per step, trained on their frame-level directions (the "
                         "decoder's max over the full image); default 0: views only, as the paper")
+    p.add_argument("--teacher", metavar="MODEL.onnx", default="",
+                   help="whole frames of --full-frames come from every frame of the training drives, and "
+                        "this exported net's full-image probabilities fill what the labels leave unknown "
+                        "(train/teacher.py); the labels' own, other drives' and absent directions win")
+    p.add_argument("--teacher-band", type=float, nargs=2, default=(0.1, 0.9), metavar=("LO", "HI"),
+                   help="teacher probability <= LO: negative, >= HI: positive, between: unknown (default 0.1 0.9)")
+    p.add_argument("--init", metavar="CHECKPOINT", default="",
+                   help="start from this checkpoint's weights and model (fresh optimiser and schedule; "
+                        "the model flags are then those of the checkpoint)")
     p.add_argument("--straight-keep", type=float, default=1 / 6, help="fraction of straight frames kept")
     p.add_argument("--no-balance", action="store_true", help="sample frames uniformly, not class-balanced")
     p.add_argument("--threads", type=int, default=0, help="torch threads (default: torch's choice)")
@@ -87,12 +101,20 @@ def run(args) -> int:
                          f"got {args.view_size}")
     if args.full_frames < 0:
         raise ValueError(f"--full-frames must be >= 0, got {args.full_frames}")
+    if args.batch < 0 or (args.batch == 0 and args.full_frames == 0):
+        raise ValueError(f"--batch must be >= 1, or 0 with --full-frames N (whole frames only), got {args.batch}")
+    if args.teacher and not Path(args.teacher).is_file():
+        raise FileNotFoundError(f"--teacher {args.teacher}: no such file")
+    lo, hi = args.teacher_band
+    if not 0.0 <= lo < hi <= 1.0:
+        raise ValueError(f"--teacher-band {lo} {hi}: need 0 <= LO < HI <= 1")
     if args.ema and not 0.0 < args.ema < 1.0:
         raise ValueError(f"--ema must be in (0, 1) (or 0: off), got {args.ema}")
     pretrained = None if args.pretrained in (None, "none") else args.pretrained
     model = {"backbone": args.backbone, "width_mult": args.width, "pretrained": pretrained,
              "trunk_blocks": args.trunk_blocks, "photometric_norm": args.photometric_norm,
-             "global_context": args.global_context, "view_size": args.view_size}
+             "global_context": args.global_context, "view_size": args.view_size,
+             "row_position": args.row_position}
     cfg = TrainConfig(labels=str(labels), out=args.out, epochs=args.epochs, steps_per_epoch=args.steps,
                       batch_size=args.batch, lr=args.lr, seed=args.seed, straight_keep=args.straight_keep,
                       class_balanced=not args.no_balance, views=args.views, branches=args.branches,
@@ -101,7 +123,8 @@ def run(args) -> int:
                       ml_pos_weight=args.ml_pos_weight, full_frames=args.full_frames,
                       extra_anchor=args.extra_anchor,
                       zone_negatives=args.zone_negatives, ema_decay=args.ema,
-                      oracle=args.oracle_truth, model=model)
+                      oracle=args.oracle_truth, model=model, teacher=args.teacher,
+                      teacher_band=tuple(args.teacher_band), init=args.init)
     cfg.branch_names()
     last = train(cfg, resume=args.resume, progress=not args.quiet)
     print(f"checkpoint: {last}")

@@ -3,6 +3,14 @@
 attention  1x1 convs -> (N, K, h, w) logits; global max pooling of each map gives the class
            logit (Oquab et al. 2015), done by TraceNet.forward / the losses, not here, so the
            exported graph carries the maps only.  1x1 convs keep the backbone's cell centres.
+           Optional (cfg.row_position): its first layer also gets, per hidden unit, a learnt
+           multiple of the cell's height above the FRAME's bottom edge.  With the camera fixed
+           over flat ground a row is a distance, and the truth's line is drawn at 15 m: a
+           convolution alone cannot tell a branch at 14 m from one at 17 m, which look alike
+           but sit a few rows apart.  Measured from the bottom, the value is the same for a
+           view that reaches the bottom (the standard view, the sliding-window crops of the
+           export check) as for the full frame; a view that does not gets its lift
+           (TraceNet.forward).  Zero-initialised: training starts from the paper's head.
 distance   1x1 conv C -> R, then ONE valid conv whose kernel is the view in cells (224/16 = 14),
            then 1x1 -> K and softplus (metres >= 0, gradient never dies at the turning classes'
            target 0).  On a view it gives (N, K, 1, 1); on a bigger image (N, K, h-13, w-13),
@@ -34,16 +42,28 @@ def _gaussian_init(module: nn.Module, std: float = 0.01):
             nn.init.zeros_(m.bias)
 
 
+# Pixels per unit of the row term: one cell, so a 314-row frame spans 0..19 units.  Adam moves a
+# weight by about the learning rate per step; at 256 px per unit the term stayed under 0.1
+# logit across the whole frame after 500 steps (measured), too small to draw any line.
+ROW_SCALE = 16.0
+
+
 class AttentionHead(nn.Module):
-    def __init__(self, c_in: int, k: int, hidden: int):
+    def __init__(self, c_in: int, k: int, hidden: int, row_position: bool = False):
         super().__init__()
         layers = [nn.Conv2d(c_in, hidden, 1), nn.ReLU(inplace=True), nn.Conv2d(hidden, k, 1)] if hidden \
             else [nn.Conv2d(c_in, k, 1)]
         self.net = nn.Sequential(*layers)
         _gaussian_init(self)
+        self.row_weight = nn.Parameter(torch.zeros(hidden or k)) if row_position else None
 
-    def forward(self, f):  # (N, C, h, w) -> (N, K, h, w)
-        return self.net(f)
+    def forward(self, f, rows=None):
+        """f (N, C, h, w); rows: (1 or N, 1, h, 1) each cell's height above the frame bottom in
+        ROW_SCALE units (TraceNet.cell_rows), used when the head has a row term -> (N, K, h, w)."""
+        if self.row_weight is None:
+            return self.net(f)
+        x = self.net[0](f) + self.row_weight.view(1, -1, 1, 1) * rows   # (N, hidden, h, w)
+        return self.net[1:](x)
 
 
 class DistanceHead(nn.Module):

@@ -42,7 +42,7 @@ from runtime.layout import InputSpec, ModelLayout
 
 from .backbones import build_backbone
 from .config import TraceNetConfig, mirror_classes
-from .heads import AttentionHead, ContextHead, DistanceHead, Top1Head
+from .heads import ROW_SCALE, AttentionHead, ContextHead, DistanceHead, Top1Head
 from .photometric import PhotometricNorm
 
 
@@ -71,7 +71,7 @@ class TraceNet(nn.Module):
         # A distance cell stands for a view; its offset is that view's centre pixel.
         self.distance_offset = (cfg.view_size - 1) / 2.0
         self.distance_window = (cfg.view_size, cfg.view_size)
-        self.attention = AttentionHead(c, k, cfg.att_hidden)
+        self.attention = AttentionHead(c, k, cfg.att_hidden, cfg.row_position)
         self.distance = DistanceHead(c, k, self.view_cells, cfg.dist_reduce, cfg.dist_hidden,
                                      cfg.max_distance_m / 2.0)
         self.top1 = Top1Head(c, k, cfg.top1_hidden)
@@ -94,11 +94,13 @@ class TraceNet(nn.Module):
         pad = self.pad_top(x.shape[-2])  # a constant for a fixed-size export
         return F.pad(x, (0, 0, pad, 0)) if pad else x  # (N, 3, H + pad, W)
 
-    def forward(self, x, stats=None) -> dict:
+    def forward(self, x, stats=None, lift=None) -> dict:
         """x: (N, 3, H, W) normalised float; stats: None or (N, 2, 3) frame statistics
-        (photometric.frame_statistics) -> dict(attention, ml, distance, top1)."""
+        (photometric.frame_statistics); lift: None or (N,) pixels from each input's bottom edge
+        down to its frame's (a view cut above the bottom; for cfg.row_position)
+        -> dict(attention, ml, distance, top1)."""
         f = self.backbone(self._prepare(x, stats))  # (N, C, (H+pad)/16, ceil(W/16))
-        att = self.attention_maps(f)            # (N, K, h, w)
+        att = self.attention_maps(f, lift)      # (N, K, h, w)
         return {"attention": att,
                 "ml": att.amax(dim=(2, 3)),     # (N, K) global max pooling
                 "distance": self.distance(f),   # (N, K, h - 13, w - 13)
@@ -119,9 +121,21 @@ class TraceNet(nn.Module):
             att, dist = mirror_fuse(att, list(mirror_classes(self.cfg.classes))), dist[:n]
         return att, dist
 
-    def attention_maps(self, f):
-        """The attention maps of features f (the exporter calls this too)."""
-        att = self.attention(f)                        # (N, K, h, w)
+    def cell_rows(self, f, lift=None):
+        """(1 or N, 1, h, 1): each cell row's height above the frame's bottom edge, in
+        heads.ROW_SCALE units (the grid is anchored at the input's bottom, see pad_top, so row i
+        of h lies h - 1 - i cells up, plus a constant the head's bias absorbs); lift (N,) adds
+        the pixels between the input's bottom and its frame's.  None without cfg.row_position."""
+        if not self.cfg.row_position:
+            return None
+        h = f.shape[2]
+        up = (h - 1 - torch.arange(h, device=f.device, dtype=f.dtype)) * (self.stride / ROW_SCALE)   # (h,)
+        up = up.view(1, 1, -1, 1)                                                        # (1, 1, h, 1)
+        return up if lift is None else up + lift.to(f.dtype).view(-1, 1, 1, 1) / ROW_SCALE   # (N, 1, h, 1)
+
+    def attention_maps(self, f, lift=None):
+        """The attention maps of features f (the exporter calls this too, on full frames)."""
+        att = self.attention(f, self.cell_rows(f, lift))   # (N, K, h, w)
         return att if self.context is None else att + self.context(f)   # + (N, K, 1, 1)
 
     def output_hw(self, input_hw) -> tuple:
@@ -135,7 +149,8 @@ class TraceNet(nn.Module):
         cfg, pad = self.cfg, self.pad_top(input_hw[0])
         prov = {"backbone": cfg.backbone, "width_mult": cfg.width_mult,
                 "pretrained": self.backbone.pretrained, "view_size": cfg.view_size,
-                "global_context": cfg.global_context, "mirror_average": bool(self.mirror_average)}
+                "global_context": cfg.global_context, "row_position": cfg.row_position,
+                "mirror_average": bool(self.mirror_average)}
         prov.update(provenance or {})
         return ModelLayout(
             classes=tuple(cfg.classes),
