@@ -228,11 +228,14 @@ def test_cli_rejects_a_non_positive_pos_weight(tmp_path):
 
 @pytest.mark.parametrize("option, value, message", [("--full-frames", "-1", "--full-frames must be >= 0"),
                                                      ("--extra-anchor", "1.5", "--extra-anchor must be in [0, 1]"),
-                                                     ("--view-size", "300", "--view-size must be a multiple of 16")])
+                                                     ("--view-size", "300", "--view-size must be a multiple of 16"),
+                                                     ("--batch", "0", "--batch must be >= 1, or 0 with --full-frames N"),
+                                                     ("--teacher", "missing.onnx", "--teacher missing.onnx: no such file"),
+                                                     ("--teacher-band", "0.9 0.1", "--teacher-band 0.9 0.1: need 0 <= LO < HI")])
 def test_cli_rejects_bad_whole_frame_and_anchor_options(tmp_path, option, value, message):
     index = make_labelled_drives(tmp_path)
     r = subprocess.run([sys.executable, "-m", "tracenet.cli", "train", str(index), "--out", str(tmp_path / "o"),
-                        option, value], capture_output=True, text=True, timeout=300)
+                        option, *value.split()], capture_output=True, text=True, timeout=300)
     assert r.returncode == 1 and r.stderr.startswith(f"error: {message}"), r.stderr
     assert not (tmp_path / "o").exists()
 
