@@ -11,6 +11,7 @@ import time
 from configparser import ConfigParser
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from runtime.sdnotify import Notifier
@@ -108,8 +109,11 @@ def test_daemon_notify_watchdog_and_signal_stop(tmp_path, sig):
         running = _drain(sock, until=lambda ms: any(m.startswith("STATUS=running") for m in ms), timeout=2.5)
         running += _drain(sock, timeout=0.3)
         watchdogs = [t for t, m in running if m == "WATCHDOG=1"]
-        span = running[-1][0] - t_ready
-        assert len(watchdogs) >= span / 0.1 - 3  # WATCHDOG_USEC=400 ms: every 100 ms while frames flow
+        # WATCHDOG_USEC=400 ms: systemd needs one ping per interval; the daemon pings up to four
+        # times per interval while frames flow, so no gap comes near 400 ms (a loaded machine
+        # slows the frames, not the contract)
+        gaps = np.diff([t_ready, *watchdogs, running[-1][0]])
+        assert len(watchdogs) >= 3 and gaps.max() < 0.4, gaps.round(3).tolist()
         status = [m for _, m in running if m.startswith("STATUS=running")]
         assert status and re.search(r"running, \d+\.\d fps", status[-1])
         # unplug the camera: the watchdog is no longer petted
