@@ -34,7 +34,7 @@ class Example:
     label: PartialLabel
     extras: tuple = ()  # PartialLabel of directions other drives took here (train/labels/crossdrive.py)
     absent: tuple = ()  # class indices no drive took here: known negatives in every view
-    teacher: tuple = () # whole frames only: (K,) targets from a trained net (train/teacher.py), overridden by the above
+    teacher: tuple = ()  # whole frames: (K,) targets from a trained net (train/teacher.py); the above win
     pseudo: bool = False  # the frame has no label: `label` is the teacher's likeliest class, for balancing only
 
 
@@ -330,7 +330,8 @@ class ViewSampler:
                 for k, t in enumerate(ex.teacher):
                     ml[i, mirror_class(k) if mirrored else k] = t
                 ml[i, absent] = -1.0
-                ml[i, [*located] if ex.pseudo else [own, *located]] = 1.0   # (crossdrive never lists a located direction as absent)
+                # (crossdrive never lists a located direction as absent); a pseudo frame has no own
+                ml[i, [*located] if ex.pseudo else [own, *located]] = 1.0
             if self.augmenter_fixed is not None:
                 params = self.augmenter_fixed.sample(rng, img.shape)
                 img, _ = self.augmenter_fixed.apply(np.ascontiguousarray(img), params)

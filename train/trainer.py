@@ -52,13 +52,13 @@ class TrainConfig:
     zone_negatives: bool = False     # S / P views: cells outside the safe zone negative for the class
     zone_margin: float = 16.0        # ... pixels the zone grows by before that (edge cells stay unknown)
     oracle: bool = False             # upper bound only: unknown ml entries filled from truth.jsonl
-    teacher: str = ""                # whole frames: targets from this exported net where the labels are silent (train/teacher.py)
+    teacher: str = ""                # whole frames: this exported net fills what the labels leave unknown (train/teacher.py)
     teacher_band: tuple = (0.1, 0.9) # ... its probability <= lo -> -1, >= hi -> +1, between unknown
-    init: str = ""                   # start from this checkpoint's weights and model args (fresh optimiser and schedule)
+    init: str = ""                   # start from this checkpoint's weights and model args (fresh optimiser, schedule)
     pu_prior: float = 0.0            # > 0: nnPU risk on the unknown multi-label entries (losses.pu_risk)
     ml_pos_weight: float = 1.0       # multi-label positives weigh this much (losses.multilabel_loss)
     extra_anchor: float = 0.0        # probability a frame with extras has its view cut around one (ViewSampler)
-    full_frames: int = 0             # whole frames per step beside the views, multi-label only (ViewSampler.full_batch);
+    full_frames: int = 0             # whole frames per step beside the views, multi-label only (full_batch);
                                      # with batch_size 0 the only input (whole frames only)
     augment: str = "light"           # train.augment preset: none / light / strong
     val_fraction: float = 0.1        # labelled frames held out (by contiguous blocks) for validation
@@ -227,7 +227,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path
         raise ValueError("--batch 0 trains on whole frames only: give --full-frames N (N >= 1)")
     if cfg.teacher and (cfg.oracle or not cfg.full_frames):
         raise ValueError("--teacher sets the targets of whole frames: give --full-frames N, and not --oracle-truth")
-    if world > 1 and cfg.full_frames and not frames_only:
+    if world > 1 and cfg.full_frames:
         # two forward passes per step (views, whole frames) before one backward: not what
         # DistributedDataParallel's gradient hooks expect
         raise ValueError("--full-frames runs in one process only, not under torchrun")
@@ -301,7 +301,8 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path
                           augmenter, mcfg.mean, mcfg.std, zone_neg, mcfg.safe_zone_hw, cfg.oracle,
                           frame_stats=mcfg.photometric_norm != "none", extra_anchor=cfg.extra_anchor,
                           frame_examples=frame_pool)
-    loss_fn = TraceNetLoss(("ml",) if frames_only else cfg.branch_names(), pu_prior=cfg.pu_prior, pos_weight=cfg.ml_pos_weight)
+    loss_fn = TraceNetLoss(("ml",) if frames_only else cfg.branch_names(), pu_prior=cfg.pu_prior,
+                           pos_weight=cfg.ml_pos_weight)
     # Before the optimiser exists, so its state lives where the weights do.
     # channels_last: oneDNN's depthwise convolutions are ~1.6x faster than NCHW on CPU,
     # forward and backward (measured on this machine; docs/benchmarks.md).

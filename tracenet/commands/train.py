@@ -29,7 +29,8 @@ def add_arguments(p):
                         "head spans one view, so the exported file reads distances for views of this size")
     p.add_argument("--epochs", type=int, default=10)
     p.add_argument("--steps", type=int, default=100, help="steps per epoch")
-    p.add_argument("--batch", type=int, default=32, help="views per step and process (0 with --full-frames N: whole frames only)")
+    p.add_argument("--batch", type=int, default=32,
+                   help="views per step and process (0 with --full-frames N: whole frames only)")
     p.add_argument("--lr", type=float, default=1e-3)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--views", default="SPN", help="view kinds for the ablations: any of S, P, N")
