@@ -212,3 +212,45 @@ def test_whole_frames_join_the_multilabel_mean_as_more_views():
     assert parts["ml"] == pytest.approx(expected, rel=1e-6)
     _, alone, _ = TraceNetLoss(("ml",))(views, targets)
     assert alone["ml"] == pytest.approx(sp(-2.0), rel=1e-6)
+
+
+def test_centre_loss_hand_computed():
+    """KL(Gaussian at the centre || spatial softmax of the class's map): log(cells) for a flat
+    map and a point target, ~0 when the map peaks on the centre's cell, None with no class; the
+    gradient raises the centre's cell and lowers the others, on the assigned class only."""
+    from train.losses import centre_loss
+
+    cells = (16, 8.0, 8.0)                      # 2 x 2 cells at pixel centres 8 and 24
+    att = torch.zeros(2, 3, 2, 2)
+    centre = t([[24.0, 8.0], [8.0, 8.0]])        # view 0: cell (row 0, col 1)
+    cls = torch.tensor([2, -1])
+    flat = centre_loss(att.clone().requires_grad_(), centre, cls, cells, sigma_px=1.0)
+    assert flat.item() == pytest.approx(math.log(4), abs=1e-5)
+    a = att.clone().requires_grad_()
+    centre_loss(a, centre, cls, cells, sigma_px=1.0).backward()
+    g = a.grad
+    assert g[0, 2, 0, 1] < 0 and (g[0, 2].flatten()[[0, 2, 3]] > 0).all()   # descent raises (0, 1)
+    assert g[0, :2].abs().sum() == 0 and g[1].abs().sum() == 0
+    peaked = att.clone()
+    peaked[0, 2, 0, 1] = 12.0
+    assert centre_loss(peaked, centre, cls, cells, sigma_px=1.0).item() < 1e-4
+    # a wide target spreads over the cells: a map with the same spread fits it, a peaked one does not
+    wide = centre_loss(peaked, centre, cls, cells, sigma_px=16.0).item()
+    assert wide > 1.0
+    assert centre_loss(att, centre, torch.tensor([-1, -1]), cells, 8.0) is None
+
+
+def test_tracenet_loss_adds_the_centre_as_its_own_balanced_loss():
+    from train.losses import TraceNetLoss
+
+    out = {"ml": torch.zeros(2, 3), "distance": torch.zeros(2, 3, 1, 1), "top1": torch.zeros(2, 3),
+           "attention": torch.zeros(2, 3, 2, 2)}
+    tg = {"ml": t([[1, 0, 0], [0, 0, 1]]), "dist": torch.zeros(2, 3), "dist_mask": torch.zeros(2, 3),
+          "top1": torch.tensor([0, 2]), "centre_xy": t([[8.0, 8.0], [24.0, 24.0]]),
+          "centre_cls": torch.tensor([0, 2])}
+    loss = TraceNetLoss(centre_cells=(16, 8.0, 8.0), centre_sigma_px=1.0)
+    assert loss.branches == ("ml", "distance", "top1", "centre")
+    _, parts, w = loss(out, tg)
+    assert parts["centre"] == pytest.approx(math.log(4), abs=1e-5) and "centre" in w
+    _, plain, _ = TraceNetLoss()(out, tg)
+    assert "centre" not in plain

@@ -177,6 +177,21 @@ def test_zone_negatives_and_pu_prior_train_and_are_recorded(tmp_path):
     assert any(not torch.equal(a[k], b[k]) for k in a if k.startswith("attention."))
 
 
+def test_centre_loss_trains_and_is_recorded(tmp_path):
+    """--centre-loss: its own balanced loss, in the epoch line's parts, the metrics CSV and the
+    learning curves, recorded in the checkpoint; the weights differ from a plain run's."""
+    plain = train(cfg(tmp_path, "plain", epochs=1), progress=False)
+    centred = train(cfg(tmp_path, "centre", epochs=1, centre_loss="all"), progress=False)
+    p = read_payload(centred)
+    assert p["extra"]["train_config"]["centre_loss"] == "all"
+    assert "centre" in p["extra"]["balancer"]["names"]
+    rows = list(csv.DictReader(open(tmp_path / "centre" / "metrics.csv")))
+    assert 0 < float(rows[0]["loss_centre"]) < 10
+    assert "loss_centre" not in next(csv.DictReader(open(tmp_path / "plain" / "metrics.csv")))
+    a, b = weights(plain), weights(centred)
+    assert any(not torch.equal(a[k], b[k]) for k in a if k.startswith("attention."))
+
+
 def test_whole_frames_train_beside_the_views_and_are_recorded(tmp_path, monkeypatch):
     """--full-frames (here with --global-context): whole frames join each step's multi-label loss,
     move the weights, land in the checkpoint; under torchrun (WORLD_SIZE > 1) the option is
@@ -231,7 +246,8 @@ def test_cli_rejects_a_non_positive_pos_weight(tmp_path):
                                                      ("--view-size", "300", "--view-size must be a multiple of 16"),
                                                      ("--batch", "0", "--batch must be >= 1, or 0 with --full-frames N"),
                                                      ("--teacher", "missing.onnx", "--teacher missing.onnx: no such file"),
-                                                     ("--teacher-band", "0.9 0.1", "--teacher-band 0.9 0.1: need 0 <= LO < HI")])
+                                                     ("--teacher-band", "0.9 0.1", "--teacher-band 0.9 0.1: need 0 <= LO < HI"),
+                                                     ("--centre-loss", "left", "--centre-loss 'left': use none, turns or all")])
 def test_cli_rejects_bad_whole_frame_and_anchor_options(tmp_path, option, value, message):
     index = make_labelled_drives(tmp_path)
     r = subprocess.run([sys.executable, "-m", "tracenet.cli", "train", str(index), "--out", str(tmp_path / "o"),

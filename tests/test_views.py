@@ -401,3 +401,51 @@ def test_each_view_carries_its_lift_above_the_frame_bottom():
     assert (t["lift"][s] == 0).all()                            # no geometry on standard views
     off_grid = t["lift"][~s] % 1 != 0
     assert off_grid.any() and (t["lift"][~s] > -0.06 * 224).all()  # jitter shifts by up to 5 %
+
+
+def test_sampler_centres_follow_the_label_through_mirror_and_jitter():
+    """centres=(classes): an S / P view's centre_xy is the label's attention centre in view pixels
+    (exactly, for unwarped views; moved with the pixels under geometric jitter: the centre of a
+    marker drawn at the label stays on the marker), class = the view's top-1; N views: -1."""
+    import cv2
+
+    from train.augment import Augmenter
+    from train.dataset import Example, ViewSampler
+
+    rng = np.random.default_rng(1)
+    labels = [PartialLabel(c, float(rng.uniform(60, 568)), float(rng.uniform(100, 250)), 5.0)
+              for c in (0, 1, 2) for _ in range(6)]
+
+    class Store:   # each frame: a bright disc on the label's centre
+        def image(self, d, f):
+            img = np.full((314, 628, 3), 40, np.uint8)
+            cv2.circle(img, (int(round(labels[f].u)), int(round(labels[f].v))), 6, (255, 255, 255), -1)
+            return img
+
+    exs = [Example(0, i, lab) for i, lab in enumerate(labels)]
+    plain = ViewSampler(Store(), exs, 224, mirror=True, centres=(0, 1, 2))
+    x, tg, kinds = plain.batch(np.random.default_rng(2), 24)
+    jit = ViewSampler(Store(), exs, 224, mirror=True, centres=(0, 1, 2), augmenter=Augmenter("strong"))
+    xj, tj, kj = jit.batch(np.random.default_rng(3), 48)
+    seen = 0
+    for xs, t_, ks in ((x, tg, kinds), (xj, tj, kj)):
+        for i, k in enumerate(ks):
+            c = int(t_["centre_cls"][i])
+            if k == "N":
+                assert c == -1
+                continue
+            if c < 0:
+                continue   # jitter moved the centre out of the view
+            assert c == int(t_["top1"][i])
+            cx, cy = (float(v) for v in t_["centre_xy"][i])
+            if not (8 <= cx < 216 and 8 <= cy < 216):
+                continue   # the disc clipped at the border
+            img = cv2.blur(xs[i].numpy().mean(axis=0), (11, 11))  # (224, 224) grey, noise averaged out
+            yy, xx = np.unravel_index(int(img.argmax()), img.shape)  # the disc's centre
+            assert abs(xx - cx) <= 2.5 and abs(yy - cy) <= 2.5, (k, cx, cy, xx, yy)
+            seen += 1
+    assert seen > 20
+    turns = ViewSampler(Store(), exs, 224, mirror=True, centres=(1, 2))   # --centre-loss turns
+    _, tt, kt = turns.batch(np.random.default_rng(4), 36)
+    cls, top1 = tt["centre_cls"].numpy(), tt["top1"].numpy()
+    assert ((cls == -1) == ((top1 == 0) | np.array([k == "N" for k in kt]))).all()

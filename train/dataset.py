@@ -186,7 +186,7 @@ class ViewSampler:
     def __init__(self, store: FrameStore, examples, view_size=224, kinds=KINDS, mirror=True,
                  class_balanced=True, augmenter=None, mean=(0.485, 0.456, 0.406), std=(0.229, 0.224, 0.225),
                  zone_negatives=None, zone_hw=(90, 160), oracle=False, frame_stats=False, extra_anchor=0.0,
-                 frame_examples=None):
+                 frame_examples=None, centres=()):
         """frame_stats: also return each view's frame statistics (targets["frame_stats"], (N, 2, 3)),
         for a model with per-frame photometric normalisation (train/model/photometric.py); the
         statistics are those of the whole frame under the view's photometric augmentation.
@@ -200,7 +200,11 @@ class ViewSampler:
         and the frame's own direction becomes a located extra.  As that other drive's own frame
         at this place would be labelled; 0 (default): views follow the frame's own direction.
         frame_examples: the pool `full_batch` draws whole frames from (truth_examples,
-        teacher_examples); default: the views' examples."""
+        teacher_examples); default: the views' examples.
+        centres: class indices whose S / P views also carry their attention centre in view
+        pixels, moved with the geometric jitter (targets["centre_xy"] (N, 2), targets["centre_cls"]
+        (N,): -1 for N views, other classes and centres the jitter moves out of the view), for
+        losses.centre_loss; () (default): none."""
         if not examples:
             raise ValueError("no labelled frames to train on")
         self.store, self.examples, self.size = store, list(examples), view_size
@@ -215,7 +219,7 @@ class ViewSampler:
             self.augmenter_fixed = type(augmenter)(replace(augmenter.config, geometric_prob=0.0))
         self.mean, self.std = mean, std
         self.zone_negatives, self.zone_hw, self.oracle = zone_negatives, tuple(zone_hw), oracle
-        self.frame_stats = frame_stats
+        self.frame_stats, self.centres = frame_stats, tuple(centres)
         if not 0.0 <= extra_anchor <= 1.0:
             raise ValueError(f"extra_anchor {extra_anchor}: must lie in [0, 1]")
         self.extra_anchor = float(extra_anchor)
@@ -245,7 +249,7 @@ class ViewSampler:
         return pool[int(rng.integers(len(pool)))]
 
     def batch(self, rng, n: int):
-        crops, views, outside, stats, lifts = [], [], [], [], []
+        crops, views, outside, stats, lifts, centres = [], [], [], [], [], []
         while len(views) < n:
             ex = self._draw_example(rng)
             img, label, extras, absent = self.store.image(ex.drive, ex.frame), ex.label, ex.extras, ex.absent
@@ -274,13 +278,23 @@ class ViewSampler:
             if self.zone_negatives is not None and view.kind in ("S", "P"):
                 zx0, zy0, zx1, zy1 = safe_zone(img.shape[:2], label, self.zone_hw)
                 zone = np.array([[zx0, zy0], [zx1, zy0], [zx0, zy1], [zx1, zy1]], float) - (view.x0, view.y0)
+            # the assigned class's attention centre, a point that moves with the pixels like the zone
+            centre = None
+            if view.kind in ("S", "P") and label.cls in self.centres:
+                centre = np.array([[label.u - view.x0, label.v - view.y0]], float)
             params = None
             # pixels from the view's bottom edge down to the frame's (TraceNet.cell_rows)
             lift = float(img.shape[0] - (view.y0 + view.size))
             if self.augmenter is not None:
                 aug = self.augmenter_fixed if view.kind == "S" else self.augmenter
                 params = aug.sample(rng, pixels.shape)
-                pixels, zone = aug.apply(np.ascontiguousarray(pixels), params, zone)  # the zone moves with the pixels
+                moved = [q for q in (zone, centre) if q is not None]
+                pixels, moved = aug.apply(np.ascontiguousarray(pixels), params,
+                                          np.concatenate(moved) if moved else None)  # points move with the pixels
+                if zone is not None:
+                    zone, moved = moved[:4], moved[4:]
+                if centre is not None:
+                    centre = moved
                 if params.geometric is not None:
                     lift += params.geometric[2]   # content moved down by dy came from dy higher up the frame
             if self.frame_stats:
@@ -291,11 +305,16 @@ class ViewSampler:
                 outside.append(outside_zone_cells(box, self.size, stride, offset, margin))
             else:
                 outside.append(None)
+            inside = centre is not None and bool(np.all((centre >= 0) & (centre < self.size)))
+            centres.append((centre[0], int(view.targets["top1"])) if inside else ((0.0, 0.0), -1))
             crops.append(np.ascontiguousarray(pixels))
             views.append(view)
             lifts.append(lift)
         stacked = stack_targets(views, outside if self.zone_negatives is not None else None)
         stacked["lift"] = np.asarray(lifts, np.float32)   # (N,)
+        if self.centres:
+            stacked["centre_xy"] = np.array([c for c, _ in centres], np.float32).reshape(-1, 2)  # (N, 2) view px
+            stacked["centre_cls"] = np.array([k for _, k in centres], np.int64)                  # (N,)
         if self.frame_stats:
             stacked["frame_stats"] = np.stack(stats)  # (N, 2, 3)
         targets = {k: torch.from_numpy(v) for k, v in stacked.items()}

@@ -7,6 +7,11 @@ distance_loss    sum mask_k |f_k - y_k| / sum mask_k      the mask says which ta
 top1_loss        softmax cross-entropy on views with a definite class; -1 (negative views) is
                  ignored.  The paper's form -sum_k sign(y_k)(y_k + 1) log p_k is 2 x this
                  (y_i = 1 weighs 2, y_k = -1 weighs 0), a constant the loss balancer absorbs.
+centre_loss      optional (--centre-loss): a spatial softmax over the assigned class's map of an
+                 S / P view, cross-entropy against a Gaussian at the labelled attention centre
+                 (minus the target's entropy, so 0 at a perfect fit).  The paper's losses only
+                 say "somewhere in this view" (and, with zone negatives, "inside the safe
+                 zone"); the decoder reads the argmax as the attention centre.
 pu_risk          optional (--pu-prior pi > 0): the non-negative PU risk estimator (Kiryo et al.
                  2017) on the unknown entries, the positive-unlabelled learning the paper cites
                  (Elkan 2008, du Plessis 2014).  Unknown entries are NOT called negative: for
@@ -57,6 +62,31 @@ def outside_zone_loss(attention, out_mask, out_cls):
     mask = out_mask[idx].to(maps.dtype)
     masked = maps.masked_fill(mask <= 0, float("-inf")).flatten(1)   # (V, n*n)
     return F.softplus(masked.amax(dim=1)).mean()
+
+
+def centre_loss(attention, centre_xy, centre_cls, cells, sigma_px: float):
+    """Where in the view the assigned class's attention should peak.
+
+    attention (N, K, n, m) logits; centre_xy (N, 2) the labelled attention centre in view pixels
+    (x, y); centre_cls (N,) the class it belongs to, -1 for views without one; cells = (stride,
+    x offset, y offset), the pixel centre of cell (0, 0) and the spacing.  Per view with a class:
+    KL(target || softmax over that class's n*m cells), the target a Gaussian of sigma_px around
+    the centre, normalised over the cells; mean over such views -> scalar or None."""
+    views = centre_cls >= 0
+    if not bool(views.any()):
+        return None
+    stride, ox, oy = cells
+    idx = torch.nonzero(views).squeeze(1)                                   # (V,)
+    maps = attention[idx, centre_cls[idx]]                                  # (V, n, m)
+    n, m = maps.shape[-2:]
+    cy = oy + stride * torch.arange(n, dtype=maps.dtype, device=maps.device)   # (n,) row centres
+    cx = ox + stride * torch.arange(m, dtype=maps.dtype, device=maps.device)   # (m,) column centres
+    c = centre_xy[idx].to(maps.dtype)                                       # (V, 2)
+    d2 = (cy[None, :, None] - c[:, 1, None, None]) ** 2 + (cx[None, None, :] - c[:, 0, None, None]) ** 2
+    target = torch.softmax((-d2 / (2 * sigma_px ** 2)).flatten(1), dim=1)   # (V, n*m), sums to 1
+    logp = torch.log_softmax(maps.flatten(1), dim=1)                        # (V, n*m)
+    kl = (target * (torch.log(target.clamp_min(1e-12)) - logp)).sum(dim=1)  # (V,)
+    return kl.mean()
 
 
 def pu_risk(logits, y, prior: float):
@@ -149,7 +179,10 @@ class TraceNetLoss:
     are ("top1",), ("top1", "ml"), ("top1", "ml", "distance"))."""
 
     def __init__(self, branches=("ml", "distance", "top1"), momentum: float = 0.99, pu_prior: float = 0.0,
-                 pos_weight: float = 1.0):
+                 pos_weight: float = 1.0, centre_cells=None, centre_sigma_px: float = 8.0):
+        """centre_cells: None, or (stride, x offset, y offset) of a view's attention cells to add
+        `centre_loss` as its own balanced loss "centre" (the targets then carry centre_xy and
+        centre_cls)."""
         if not 0.0 <= pu_prior < 1.0:
             raise ValueError(f"pu_prior {pu_prior}: must lie in [0, 1)")
         if not pos_weight > 0:
@@ -157,6 +190,9 @@ class TraceNetLoss:
         self.pos_weight = float(pos_weight)
         self.branches = tuple(branches)
         self.pu_prior = float(pu_prior)
+        self.centre_cells, self.centre_sigma_px = centre_cells, float(centre_sigma_px)
+        if centre_cells is not None and "ml" in self.branches:
+            self.branches = self.branches + ("centre",)
         self.balancer = LossBalancer(self.branches, momentum)
 
     def __call__(self, outputs: dict, targets: dict, full=None):
@@ -178,6 +214,9 @@ class TraceNetLoss:
                 pu = pu_risk(outputs["ml"], targets["ml"], self.pu_prior)
                 if pu is not None:
                     parts["ml"] = parts["ml"] + pu
+        if "centre" in self.branches and "centre_cls" in targets:
+            parts["centre"] = centre_loss(outputs["attention"], targets["centre_xy"], targets["centre_cls"],
+                                          self.centre_cells, self.centre_sigma_px)
         if "distance" in self.branches:
             parts["distance"] = distance_loss(outputs["distance"], targets["dist"], targets["dist_mask"])
         if "top1" in self.branches:

@@ -51,6 +51,8 @@ class TrainConfig:
     branches: str = "T+M+D"          # ablation: T / T+M / T+M+D
     zone_negatives: bool = False     # S / P views: cells outside the safe zone negative for the class
     zone_margin: float = 16.0        # ... pixels the zone grows by before that (edge cells stay unknown)
+    centre_loss: str = "none"        # S / P views of these classes (none / turns / all): the assigned
+                                     # class's map peaks at the labelled centre (losses.centre_loss)
     oracle: bool = False             # upper bound only: unknown ml entries filled from truth.jsonl
     teacher: str = ""                # whole frames: this exported net fills what the labels leave unknown (train/teacher.py)
     teacher_band: tuple = (0.1, 0.9) # ... its probability <= lo -> -1, >= hi -> +1, between unknown
@@ -75,6 +77,19 @@ class TrainConfig:
         if not parts or any(p not in names for p in parts):
             raise ValueError(f"branches '{self.branches}': use T, T+M or T+M+D")
         return tuple(names[p] for p in parts)
+
+
+CENTRE_LOSS_CLASSES = {"none": (), "turns": tuple(i for i, c in enumerate(CLASSES) if c != "straight"),
+                       "all": tuple(range(len(CLASSES)))}
+
+
+def centre_classes(name: str) -> tuple:
+    """TrainConfig.centre_loss -> the class indices whose views carry a centre target.  "turns":
+    straight's centre is the point 15 m down the road, at much the same place in every frame,
+    and pulling the straight map there made it fire on any road ahead (docs/benchmarks.md)."""
+    if name not in CENTRE_LOSS_CLASSES:
+        raise ValueError(f"centre_loss '{name}': use {', '.join(CENTRE_LOSS_CLASSES)}")
+    return CENTRE_LOSS_CLASSES[name]
 
 
 def _device():
@@ -188,7 +203,7 @@ def _plot_curves(csv_path, png_path):
         return
     ep = [int(r["epoch"]) for r in rows]
     fig, ax = plt.subplots(1, 2, figsize=(10, 3.5))
-    for k in ("loss_ml", "loss_distance", "loss_top1"):
+    for k in [f for f in ("loss_ml", "loss_distance", "loss_top1", "loss_centre") if f in rows[0]]:
         ys = [float(r[k]) if r[k] not in ("", "nan") else np.nan for r in rows]
         ax[0].plot(ep, ys, label=k[5:])
     ax[0].set_yscale("log")
@@ -294,15 +309,17 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path
 
         augmenter = Augmenter(cfg.augment)
     zone_neg = None
+    att = model.layout((mcfg.view_size, mcfg.view_size)).attention  # cell centres of a view
     if cfg.zone_negatives:
-        att = model.layout((mcfg.view_size, mcfg.view_size)).attention  # cell centres of a view
         zone_neg = (att.stride, (att.offset, att.row_offset), cfg.zone_margin)
     sampler = ViewSampler(store, train_ex, mcfg.view_size, tuple(cfg.views), True, cfg.class_balanced,
                           augmenter, mcfg.mean, mcfg.std, zone_neg, mcfg.safe_zone_hw, cfg.oracle,
                           frame_stats=mcfg.photometric_norm != "none", extra_anchor=cfg.extra_anchor,
-                          frame_examples=frame_pool)
+                          frame_examples=frame_pool, centres=centre_classes(cfg.centre_loss))
     loss_fn = TraceNetLoss(("ml",) if frames_only else cfg.branch_names(), pu_prior=cfg.pu_prior,
-                           pos_weight=cfg.ml_pos_weight)
+                           pos_weight=cfg.ml_pos_weight,
+                           centre_cells=(att.stride, att.offset, att.row_offset) if centre_classes(cfg.centre_loss) else None,
+                           centre_sigma_px=att.stride / 2)
     # Before the optimiser exists, so its state lives where the weights do.
     # channels_last: oneDNN's depthwise convolutions are ~1.6x faster than NCHW on CPU,
     # forward and backward (measured on this machine; docs/benchmarks.md).
@@ -337,7 +354,8 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path
               + (f" + {cfg.full_frames} whole frames" if cfg.full_frames else "") + f" x {world} process(es)")
         atomic_write_text(out / "train-config.json", json.dumps(asdict(cfg), indent=2))
     csv_path = out / "metrics.csv"
-    fields = ["epoch", "step", "seconds", "lr", "loss_ml", "loss_distance", "loss_top1", "val_top1", "val_ml_recall"]
+    fields = ["epoch", "step", "seconds", "lr", "loss_ml", "loss_distance", "loss_top1",
+              *(["loss_centre"] if centre_classes(cfg.centre_loss) else []), "val_top1", "val_ml_recall"]
     if rank == 0 and (start_epoch == 0 or not csv_path.exists()):
         atomic_write_text(csv_path, ",".join(fields) + "\n")
     total_steps = cfg.epochs * cfg.steps_per_epoch
@@ -385,7 +403,8 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path
                                                                          "val_ml_recall": float("nan")}
             row = {"epoch": epoch + 1, "step": (epoch + 1) * cfg.steps_per_epoch, "seconds": round(time.time() - t0, 1),
                    "lr": f"{opt.param_groups[0]['lr']:.2e}", "loss_ml": mean.get("ml", ""),
-                   "loss_distance": mean.get("distance", ""), "loss_top1": mean.get("top1", ""), **val}
+                   "loss_distance": mean.get("distance", ""), "loss_top1": mean.get("top1", ""),
+                   "loss_centre": mean.get("centre", ""), **val}
             with open(csv_path, "a") as f:
                 f.write(",".join(str(row[k]) for k in fields) + "\n")
             print(f"epoch {epoch + 1}/{cfg.epochs}  " + "  ".join(

@@ -38,6 +38,10 @@ def add_arguments(p):
     p.add_argument("--augment", default="light", help="none | light | strong")
     p.add_argument("--zone-negatives", action="store_true",
                    help="S / P views: the cells outside the safe zone are negative for the assigned class")
+    p.add_argument("--centre-loss", default="none", metavar="CLASSES",
+                   help="turns | all: S / P views of these classes get a spatial softmax over the assigned "
+                        "class's map, pulled to the labelled attention centre, so the decoder's argmax lands "
+                        "there (default none: the paper's losses)")
     p.add_argument("--oracle-truth", action="store_true",
                    help="upper bound for comparisons: fill the unknown classes from the drives' truth.jsonl "
                         "(whole frames of --full-frames: the frame's truth; with --batch 0, every frame of "
@@ -94,6 +98,8 @@ def run(args) -> int:
         raise ValueError(f"--views '{args.views}': use letters from S, P, N")
     if not args.ml_pos_weight > 0:
         raise ValueError(f"--ml-pos-weight must be positive, got {args.ml_pos_weight}")
+    if args.centre_loss not in ("none", "turns", "all"):
+        raise ValueError(f"--centre-loss '{args.centre_loss}': use none, turns or all")
     if not 0.0 <= args.extra_anchor <= 1.0:
         raise ValueError(f"--extra-anchor must be in [0, 1], got {args.extra_anchor}")
     zone_h, zone_w = TraceNetConfig.safe_zone_hw
@@ -123,7 +129,7 @@ def run(args) -> int:
                       freeze_blocks=args.freeze_blocks, pu_prior=args.pu_prior,
                       ml_pos_weight=args.ml_pos_weight, full_frames=args.full_frames,
                       extra_anchor=args.extra_anchor,
-                      zone_negatives=args.zone_negatives, ema_decay=args.ema,
+                      zone_negatives=args.zone_negatives, centre_loss=args.centre_loss, ema_decay=args.ema,
                       oracle=args.oracle_truth, model=model, teacher=args.teacher,
                       teacher_band=tuple(args.teacher_band), init=args.init)
     cfg.branch_names()
