@@ -204,7 +204,7 @@ def _pictures(out: Path, group: str, shown, classes):
         pred = [{"direction": p.direction, "u": p.u, "v": p.v, "distance_m": p.distance_m}
                 for p in preds if p.exists]
         canvas = draw_affordances(img.copy(), truth, "truth")
-        canvas = draw_affordances(canvas, pred, "prediction")
+        canvas = draw_affordances(canvas, pred, "prediction", row=1)   # the line under the truth's
         h, w = img.shape[:2]
         maps = [canvas]
         for c, name in enumerate(classes):

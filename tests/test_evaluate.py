@@ -1,0 +1,59 @@
+"""`tracenet evaluate` end to end: a real ONNX file (the tests' colour detector) on real drive logs
+with truth.jsonl, through the CLI: tables in Markdown and JSON, the generalisation gap, the
+pictures, and the one-line error for a drive without truth."""
+import json
+import subprocess
+import sys
+
+import cv2
+import numpy as np
+
+from tests.model_factory import save_model, write_painted_drive
+
+FRAMES = [{"straight": (314, 150)}, {"straight": (314, 150), "left": (100, 200)},
+          {"right": (520, 200)}, {"left": (96, 208), "right": (512, 192)}]
+
+
+def _drive(root, route):
+    d = write_painted_drive(root, FRAMES * 2)
+    with open(d / "meta.yaml", "a") as f:
+        f.write(f"route: {route}\n")
+    return d
+
+
+def run(*args):
+    return subprocess.run([sys.executable, "-m", "tracenet.cli", "evaluate", *map(str, args)],
+                          capture_output=True, text=True, timeout=300)
+
+
+def test_evaluate_writes_tables_gap_and_pictures(tmp_path):
+    model = save_model(tmp_path / "m.onnx")
+    fam, unf = _drive(tmp_path / "fam", "demo"), _drive(tmp_path / "unf", "test")
+    r = run(model, fam, unf, "--out", tmp_path / "ev", "--quiet")
+    assert r.returncode == 0, r.stderr
+    res = json.loads((tmp_path / "ev" / "evaluation.json").read_text())
+    for group in ("familiar", "unfamiliar"):
+        t = res[group]["complete"]
+        assert t["frames"] == 8 and t["direction_accuracy"] == 1.0 and t["image_accuracy"] == 1.0
+        assert t["u"] <= 0.5 and t["v"] <= 0.5     # painted patches start at the centre's cell
+    assert res["generalisation_gap"]["direction_accuracy"] == 0.0
+    assert "familiar" in (tmp_path / "ev" / "evaluation.md").read_text()
+    pictures = sorted((tmp_path / "ev").glob("familiar-*.png"))
+    assert pictures
+    img = cv2.imread(str(pictures[0]))
+    h, w = 314, 628
+    assert img.shape == (2 * h, 2 * w, 3)
+    canvas = img[:h, :w]
+    # the truth and prediction headers sit on two lines (they once overwrote each other)
+    white = (canvas.min(axis=2) > 200)
+    assert white[4:20, 6:60].sum() > 20 and white[22:38, 6:60].sum() > 20
+
+
+def test_evaluate_refuses_a_drive_without_truth(tmp_path):
+    model = save_model(tmp_path / "m.onnx")
+    d = _drive(tmp_path / "d", "demo")
+    (d / "truth.jsonl").unlink()
+    r = run(model, d, "--out", tmp_path / "ev")
+    assert r.returncode == 1 and r.stderr.startswith("error: ") and "no truth.jsonl" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "ev" / "evaluation.json").exists()
