@@ -254,3 +254,24 @@ def test_tracenet_loss_adds_the_centre_as_its_own_balanced_loss():
     assert parts["centre"] == pytest.approx(math.log(4), abs=1e-5) and "centre" in w
     _, plain, _ = TraceNetLoss()(out, tg)
     assert "centre" not in plain
+
+
+def test_balancer_scale_applies_after_the_balancing():
+    """A factor on a loss's balanced weight changes its share; scaling the loss itself would not
+    (its running magnitude scales with it)."""
+    from train.losses import LossBalancer
+
+    plain, scaled = LossBalancer(("a", "b"), momentum=0.0), LossBalancer(("a", "b"), momentum=0.0, scale={"b": 0.25})
+    for b in (plain, scaled):
+        b.update({"a": t(2.0), "b": t(8.0)})
+    wp, ws = plain.weights(), scaled.weights()
+    assert wp == pytest.approx({"a": 2.5, "b": 0.625})      # mean 5 / magnitude
+    assert ws == pytest.approx({"a": 2.5, "b": 0.625 * 0.25})
+    times4 = LossBalancer(("a", "b"), momentum=0.0)
+    times4.update({"a": t(2.0), "b": t(32.0)})              # the loss itself x 4
+    w4 = times4.weights()
+    assert w4["b"] * 32.0 / (w4["a"] * 2.0) == pytest.approx(wp["b"] * 8.0 / (wp["a"] * 2.0))  # same share
+    assert LossBalancer(("a",), scale={"a": 3.0}).weights() == {"a": 3.0}   # before any loss is seen
+    with pytest.raises(ValueError, match="centre_weight"):
+        from train.losses import TraceNetLoss
+        TraceNetLoss(centre_cells=(16, 8.0, 8.0), centre_weight=0.0)

@@ -135,10 +135,14 @@ class LossBalancer:
     None in a step keeps its EMA and adds nothing.  Before a loss has been seen its weight is 1.
     """
 
-    def __init__(self, names=("ml", "distance", "top1"), momentum: float = 0.99, eps: float = 1e-8):
+    def __init__(self, names=("ml", "distance", "top1"), momentum: float = 0.99, eps: float = 1e-8,
+                 scale=None):
+        """scale: {name: factor} applied after the balancing (scaling a loss itself would not
+        change its share: its running magnitude scales with it)."""
         self.names = tuple(names)
         self.momentum = momentum
         self.eps = eps
+        self.scale = dict(scale or {})
         self.ema = {n: None for n in self.names}
 
     def update(self, losses: dict):
@@ -151,10 +155,9 @@ class LossBalancer:
 
     def weights(self) -> dict:
         seen = {n: m for n, m in self.ema.items() if m is not None}
-        if not seen:
-            return {n: 1.0 for n in self.names}
-        mean = sum(seen.values()) / len(seen)
-        return {n: (mean / max(seen[n], self.eps) if n in seen else 1.0) for n in self.names}
+        mean = sum(seen.values()) / len(seen) if seen else 1.0
+        return {n: (mean / max(seen[n], self.eps) if n in seen else 1.0) * self.scale.get(n, 1.0)
+                for n in self.names}
 
     def combine(self, losses: dict, update: bool = True):
         """Weighted sum of the non-None losses -> (total tensor or None, weights used)."""
@@ -179,10 +182,11 @@ class TraceNetLoss:
     are ("top1",), ("top1", "ml"), ("top1", "ml", "distance"))."""
 
     def __init__(self, branches=("ml", "distance", "top1"), momentum: float = 0.99, pu_prior: float = 0.0,
-                 pos_weight: float = 1.0, centre_cells=None, centre_sigma_px: float = 8.0):
+                 pos_weight: float = 1.0, centre_cells=None, centre_sigma_px: float = 8.0,
+                 centre_weight: float = 1.0):
         """centre_cells: None, or (stride, x offset, y offset) of a view's attention cells to add
         `centre_loss` as its own balanced loss "centre" (the targets then carry centre_xy and
-        centre_cls)."""
+        centre_cls), its balanced weight times centre_weight."""
         if not 0.0 <= pu_prior < 1.0:
             raise ValueError(f"pu_prior {pu_prior}: must lie in [0, 1)")
         if not pos_weight > 0:
@@ -193,7 +197,9 @@ class TraceNetLoss:
         self.centre_cells, self.centre_sigma_px = centre_cells, float(centre_sigma_px)
         if centre_cells is not None and "ml" in self.branches:
             self.branches = self.branches + ("centre",)
-        self.balancer = LossBalancer(self.branches, momentum)
+        if not centre_weight > 0:
+            raise ValueError(f"centre_weight {centre_weight}: must be positive")
+        self.balancer = LossBalancer(self.branches, momentum, scale={"centre": float(centre_weight)})
 
     def __call__(self, outputs: dict, targets: dict, full=None):
         """outputs: TraceNet.forward on views; targets: tensors ml / dist / dist_mask (N, K),

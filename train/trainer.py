@@ -53,6 +53,7 @@ class TrainConfig:
     zone_margin: float = 16.0        # ... pixels the zone grows by before that (edge cells stay unknown)
     centre_loss: str = "none"        # S / P views of these classes (none / turns / all): the assigned
                                      # class's map peaks at the labelled centre (losses.centre_loss)
+    centre_weight: float = 1.0       # ... its balanced weight times this
     oracle: bool = False             # upper bound only: unknown ml entries filled from truth.jsonl
     teacher: str = ""                # whole frames: this exported net fills what the labels leave unknown (train/teacher.py)
     teacher_band: tuple = (0.1, 0.9) # ... its probability <= lo -> -1, >= hi -> +1, between unknown
@@ -319,7 +320,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path
     loss_fn = TraceNetLoss(("ml",) if frames_only else cfg.branch_names(), pu_prior=cfg.pu_prior,
                            pos_weight=cfg.ml_pos_weight,
                            centre_cells=(att.stride, att.offset, att.row_offset) if centre_classes(cfg.centre_loss) else None,
-                           centre_sigma_px=att.stride / 2)
+                           centre_sigma_px=att.stride / 2, centre_weight=cfg.centre_weight)
     # Before the optimiser exists, so its state lives where the weights do.
     # channels_last: oneDNN's depthwise convolutions are ~1.6x faster than NCHW on CPU,
     # forward and backward (measured on this machine; docs/benchmarks.md).

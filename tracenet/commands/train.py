@@ -42,6 +42,8 @@ def add_arguments(p):
                    help="turns | all: S / P views of these classes get a spatial softmax over the assigned "
                         "class's map, pulled to the labelled attention centre, so the decoder's argmax lands "
                         "there (default none: the paper's losses)")
+    p.add_argument("--centre-weight", type=float, default=1.0, metavar="W",
+                   help="the centre loss's share against the others (after the magnitude balancing; default 1)")
     p.add_argument("--oracle-truth", action="store_true",
                    help="upper bound for comparisons: fill the unknown classes from the drives' truth.jsonl "
                         "(whole frames of --full-frames: the frame's truth; with --batch 0, every frame of "
@@ -100,6 +102,8 @@ def run(args) -> int:
         raise ValueError(f"--ml-pos-weight must be positive, got {args.ml_pos_weight}")
     if args.centre_loss not in ("none", "turns", "all"):
         raise ValueError(f"--centre-loss '{args.centre_loss}': use none, turns or all")
+    if not args.centre_weight > 0:
+        raise ValueError(f"--centre-weight must be positive, got {args.centre_weight}")
     if not 0.0 <= args.extra_anchor <= 1.0:
         raise ValueError(f"--extra-anchor must be in [0, 1], got {args.extra_anchor}")
     zone_h, zone_w = TraceNetConfig.safe_zone_hw
@@ -129,7 +133,8 @@ def run(args) -> int:
                       freeze_blocks=args.freeze_blocks, pu_prior=args.pu_prior,
                       ml_pos_weight=args.ml_pos_weight, full_frames=args.full_frames,
                       extra_anchor=args.extra_anchor,
-                      zone_negatives=args.zone_negatives, centre_loss=args.centre_loss, ema_decay=args.ema,
+                      zone_negatives=args.zone_negatives, centre_loss=args.centre_loss,
+                      centre_weight=args.centre_weight, ema_decay=args.ema,
                       oracle=args.oracle_truth, model=model, teacher=args.teacher,
                       teacher_band=tuple(args.teacher_band), init=args.init)
     cfg.branch_names()
