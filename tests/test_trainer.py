@@ -247,7 +247,7 @@ def test_cli_rejects_a_non_positive_pos_weight(tmp_path):
                                                      ("--batch", "0", "--batch must be >= 1, or 0 with --full-frames N"),
                                                      ("--teacher", "missing.onnx", "--teacher missing.onnx: no such file"),
                                                      ("--teacher-band", "0.9 0.1", "--teacher-band 0.9 0.1: need 0 <= LO < HI"),
-                                                     ("--centre-loss", "left", "--centre-loss 'left': use none, turns or all"),
+                                                     ("--centre-loss", "left", "--centre-loss 'left': use none, turns, all"),
                                                      ("--centre-weight", "0", "--centre-weight must be positive")])
 def test_cli_rejects_bad_whole_frame_and_anchor_options(tmp_path, option, value, message):
     index = make_labelled_drives(tmp_path)

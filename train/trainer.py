@@ -85,9 +85,9 @@ CENTRE_LOSS_CLASSES = {"none": (), "turns": tuple(i for i, c in enumerate(CLASSE
 
 
 def centre_classes(name: str) -> tuple:
-    """TrainConfig.centre_loss -> the class indices whose views carry a centre target.  "turns":
-    straight's centre is the point 15 m down the road, at much the same place in every frame,
-    and pulling the straight map there made it fire on any road ahead (docs/benchmarks.md)."""
+    """TrainConfig.centre_loss -> the class indices whose views carry a centre target.  "turns"
+    leaves out straight, whose centre is the point 15 m down the road, at much the same place in
+    every frame (measured: straight's false positives rose as much either way, docs/benchmarks.md)."""
     if name not in CENTRE_LOSS_CLASSES:
         raise ValueError(f"centre_loss '{name}': use {', '.join(CENTRE_LOSS_CLASSES)}")
     return CENTRE_LOSS_CLASSES[name]

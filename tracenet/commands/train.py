@@ -85,7 +85,7 @@ def add_arguments(p):
 def run(args) -> int:
     from pathlib import Path
 
-    from train.trainer import TrainConfig, train
+    from train.trainer import CENTRE_LOSS_CLASSES, TrainConfig, train
 
     labels = Path(args.labels)
     if labels.is_dir():
@@ -100,8 +100,8 @@ def run(args) -> int:
         raise ValueError(f"--views '{args.views}': use letters from S, P, N")
     if not args.ml_pos_weight > 0:
         raise ValueError(f"--ml-pos-weight must be positive, got {args.ml_pos_weight}")
-    if args.centre_loss not in ("none", "turns", "all"):
-        raise ValueError(f"--centre-loss '{args.centre_loss}': use none, turns or all")
+    if args.centre_loss not in CENTRE_LOSS_CLASSES:
+        raise ValueError(f"--centre-loss '{args.centre_loss}': use {', '.join(CENTRE_LOSS_CLASSES)}")
     if not args.centre_weight > 0:
         raise ValueError(f"--centre-weight must be positive, got {args.centre_weight}")
     if not 0.0 <= args.extra_anchor <= 1.0:
