@@ -6,7 +6,6 @@ import subprocess
 import sys
 
 import cv2
-import numpy as np
 
 from tests.model_factory import save_model, write_painted_drive
 

@@ -234,9 +234,9 @@ def test_centre_loss_hand_computed():
     peaked = att.clone()
     peaked[0, 2, 0, 1] = 12.0
     assert centre_loss(peaked, centre, cls, cells, sigma_px=1.0).item() < 1e-4
-    # a wide target spreads over the cells: a map with the same spread fits it, a peaked one does not
-    wide = centre_loss(peaked, centre, cls, cells, sigma_px=16.0).item()
-    assert wide > 1.0
+    # a wide target spreads over the cells: a flat map comes close to it, a peaked one does not
+    assert centre_loss(att, centre, cls, cells, sigma_px=16.0).item() < 0.25
+    assert centre_loss(peaked, centre, cls, cells, sigma_px=16.0).item() > 1.0
     assert centre_loss(att, centre, torch.tensor([-1, -1]), cells, 8.0) is None
 
 
@@ -259,7 +259,7 @@ def test_tracenet_loss_adds_the_centre_as_its_own_balanced_loss():
 def test_balancer_scale_applies_after_the_balancing():
     """A factor on a loss's balanced weight changes its share; scaling the loss itself would not
     (its running magnitude scales with it)."""
-    from train.losses import LossBalancer
+    from train.losses import LossBalancer, TraceNetLoss
 
     plain, scaled = LossBalancer(("a", "b"), momentum=0.0), LossBalancer(("a", "b"), momentum=0.0, scale={"b": 0.25})
     for b in (plain, scaled):
@@ -273,5 +273,4 @@ def test_balancer_scale_applies_after_the_balancing():
     assert w4["b"] * 32.0 / (w4["a"] * 2.0) == pytest.approx(wp["b"] * 8.0 / (wp["a"] * 2.0))  # same share
     assert LossBalancer(("a",), scale={"a": 3.0}).weights() == {"a": 3.0}   # before any loss is seen
     with pytest.raises(ValueError, match="centre_weight"):
-        from train.losses import TraceNetLoss
         TraceNetLoss(centre_cells=(16, 8.0, 8.0), centre_weight=0.0)
