@@ -388,3 +388,26 @@ def test_row_position_starts_as_the_paper_head_and_follows_the_frame_bottom():
     interior_equal(full, lifted, y0 // 16, x0 // 16, margin)
     with pytest.raises(AssertionError):
         interior_equal(full, unlifted, y0 // 16, x0 // 16, margin)
+
+
+def test_head_only_maps_train_the_attention_head_and_not_the_backbone():
+    """forward(head_only_maps=True) (--centre-head-only): the extra maps equal the attention maps,
+    and a loss on them reaches the attention head's weights but no backbone weight; the same loss
+    on the ordinary maps reaches both."""
+    from train.losses import centre_loss
+
+    torch.manual_seed(0)
+    net = build_model(TraceNetConfig(backbone="mobilenetv2", width_mult=0.25))
+    x = torch.randn(2, 3, 224, 224)
+    centre, cls, cells = torch.tensor([[40.0, 180.0], [150.0, 60.0]]), torch.tensor([0, 2]), (16, 8.0, 8.0)
+    grads = {}
+    for key in ("attention_head", "attention"):
+        net.zero_grad(set_to_none=True)
+        out = net(x, head_only_maps=True)
+        torch.testing.assert_close(out["attention_head"], out["attention"])
+        centre_loss(out[key], centre, cls, cells, sigma_px=8.0).backward()
+        grads[key] = {part: sum(float(p.grad.abs().sum()) for p in getattr(net, part).parameters() if p.grad is not None)
+                      for part in ("backbone", "attention")}
+    assert grads["attention_head"]["backbone"] == 0.0 and grads["attention_head"]["attention"] > 0
+    assert grads["attention"]["backbone"] > 0 and grads["attention"]["attention"] > 0
+    assert "attention_head" not in net(x)

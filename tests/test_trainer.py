@@ -190,6 +190,10 @@ def test_centre_loss_trains_and_is_recorded(tmp_path):
     assert "loss_centre" not in next(csv.DictReader(open(tmp_path / "plain" / "metrics.csv")))
     a, b = weights(plain), weights(centred)
     assert any(not torch.equal(a[k], b[k]) for k in a if k.startswith("attention."))
+    head = train(cfg(tmp_path, "head", epochs=1, centre_loss="all", centre_head_only=True), progress=False)
+    assert read_payload(head)["extra"]["train_config"]["centre_head_only"] is True
+    c = weights(head)
+    assert any(not torch.equal(b[k], c[k]) for k in b if k.startswith("attention."))
 
 
 def test_whole_frames_train_beside_the_views_and_are_recorded(tmp_path, monkeypatch):
@@ -248,7 +252,8 @@ def test_cli_rejects_a_non_positive_pos_weight(tmp_path):
                                                      ("--teacher", "missing.onnx", "--teacher missing.onnx: no such file"),
                                                      ("--teacher-band", "0.9 0.1", "--teacher-band 0.9 0.1: need 0 <= LO < HI"),
                                                      ("--centre-loss", "left", "--centre-loss 'left': use none, turns, all"),
-                                                     ("--centre-weight", "0", "--centre-weight must be positive")])
+                                                     ("--centre-weight", "0", "--centre-weight must be positive"),
+                                                     ("--centre-head-only", "", "--centre-head-only needs --centre-loss")])
 def test_cli_rejects_bad_whole_frame_and_anchor_options(tmp_path, option, value, message):
     index = make_labelled_drives(tmp_path)
     r = subprocess.run([sys.executable, "-m", "tracenet.cli", "train", str(index), "--out", str(tmp_path / "o"),

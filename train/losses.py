@@ -221,7 +221,8 @@ class TraceNetLoss:
                 if pu is not None:
                     parts["ml"] = parts["ml"] + pu
         if "centre" in self.branches and "centre_cls" in targets:
-            parts["centre"] = centre_loss(outputs["attention"], targets["centre_xy"], targets["centre_cls"],
+            maps = outputs.get("attention_head", outputs["attention"])   # head-only: no gradient to the backbone
+            parts["centre"] = centre_loss(maps, targets["centre_xy"], targets["centre_cls"],
                                           self.centre_cells, self.centre_sigma_px)
         if "distance" in self.branches:
             parts["distance"] = distance_loss(outputs["distance"], targets["dist"], targets["dist_mask"])

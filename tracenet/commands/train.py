@@ -44,6 +44,9 @@ def add_arguments(p):
                         "there (default none: the paper's losses)")
     p.add_argument("--centre-weight", type=float, default=1.0, metavar="W",
                    help="the centre loss's share against the others (after the magnitude balancing; default 1)")
+    p.add_argument("--centre-head-only", action="store_true",
+                   help="the centre loss trains the attention head only: its gradient stops at the backbone's "
+                        "features, which the other losses alone shape")
     p.add_argument("--oracle-truth", action="store_true",
                    help="upper bound for comparisons: fill the unknown classes from the drives' truth.jsonl "
                         "(whole frames of --full-frames: the frame's truth; with --batch 0, every frame of "
@@ -104,6 +107,8 @@ def run(args) -> int:
         raise ValueError(f"--centre-loss '{args.centre_loss}': use {', '.join(CENTRE_LOSS_CLASSES)}")
     if not args.centre_weight > 0:
         raise ValueError(f"--centre-weight must be positive, got {args.centre_weight}")
+    if args.centre_head_only and args.centre_loss == "none":
+        raise ValueError("--centre-head-only needs --centre-loss turns or all")
     if not 0.0 <= args.extra_anchor <= 1.0:
         raise ValueError(f"--extra-anchor must be in [0, 1], got {args.extra_anchor}")
     zone_h, zone_w = TraceNetConfig.safe_zone_hw
@@ -134,7 +139,7 @@ def run(args) -> int:
                       ml_pos_weight=args.ml_pos_weight, full_frames=args.full_frames,
                       extra_anchor=args.extra_anchor,
                       zone_negatives=args.zone_negatives, centre_loss=args.centre_loss,
-                      centre_weight=args.centre_weight, ema_decay=args.ema,
+                      centre_weight=args.centre_weight, centre_head_only=args.centre_head_only, ema_decay=args.ema,
                       oracle=args.oracle_truth, model=model, teacher=args.teacher,
                       teacher_band=tuple(args.teacher_band), init=args.init)
     cfg.branch_names()

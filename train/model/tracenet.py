@@ -94,17 +94,22 @@ class TraceNet(nn.Module):
         pad = self.pad_top(x.shape[-2])  # a constant for a fixed-size export
         return F.pad(x, (0, 0, pad, 0)) if pad else x  # (N, 3, H + pad, W)
 
-    def forward(self, x, stats=None, lift=None) -> dict:
+    def forward(self, x, stats=None, lift=None, head_only_maps: bool = False) -> dict:
         """x: (N, 3, H, W) normalised float; stats: None or (N, 2, 3) frame statistics
         (photometric.frame_statistics); lift: None or (N,) pixels from each input's bottom edge
-        down to its frame's (a view cut above the bottom; for cfg.row_position)
-        -> dict(attention, ml, distance, top1)."""
+        down to its frame's (a view cut above the bottom; for cfg.row_position);
+        head_only_maps: also return the maps recomputed on detached features ("attention_head"),
+        for a loss that may train the attention head but not the backbone
+        -> dict(attention, ml, distance, top1[, attention_head])."""
         f = self.backbone(self._prepare(x, stats))  # (N, C, (H+pad)/16, ceil(W/16))
         att = self.attention_maps(f, lift)      # (N, K, h, w)
-        return {"attention": att,
-                "ml": att.amax(dim=(2, 3)),     # (N, K) global max pooling
-                "distance": self.distance(f),   # (N, K, h - 13, w - 13)
-                "top1": self.top1(f)}           # (N, K)
+        out = {"attention": att,
+               "ml": att.amax(dim=(2, 3)),      # (N, K) global max pooling
+               "distance": self.distance(f),    # (N, K, h - 13, w - 13)
+               "top1": self.top1(f)}            # (N, K)
+        if head_only_maps:
+            out["attention_head"] = self.attention_maps(f.detach(), lift)   # (N, K, h, w), same values
+        return out
 
     def infer(self, x, stats=None):
         """What is exported: (attention logits (N, K, h, w), distance metres (N, K, hd, wd))."""
