@@ -55,19 +55,27 @@ def _log(msg):
 
 
 # --- inputs -------------------------------------------------------------------------------
-def tiny_model(path: Path, heavy: bool) -> Path:
+INSTEAD = {"model": "--model MODEL.onnx (from `tracenet export`)", "drive": "--drive DRIVE (a drive log)"}
+
+
+def _model_factory(needed: str):
+    """tests.model_factory (the tiny model, the painted drive), found from the source tree; where
+    it is not there (an install without tests/), the error says which option to pass instead."""
     try:
         sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-        from tests.model_factory import save_model
+        from tests import model_factory
     except ImportError as e:
-        raise TraceNetError(f"no --model given and the test model cannot be built here ({e}); "
-                            "pass --model MODEL.onnx (from `tracenet export`)") from None
-    return save_model(path, heavy=heavy)
+        raise TraceNetError(f"no --{needed} given and the built-in test {needed} cannot be made here ({e}); "
+                            f"pass {INSTEAD[needed]}") from None
+    return model_factory
+
+
+def tiny_model(path: Path, heavy: bool) -> Path:
+    return _model_factory("model").save_model(path, heavy=heavy)
 
 
 def generated_drive(root: Path, width=628, height=314) -> Path:
-    from tests.model_factory import write_painted_drive
-
+    write_painted_drive = _model_factory("drive").write_painted_drive
     scale_u, scale_v = width / 628, height / 314
     frames = []
     for n, dirs in ROUTE:

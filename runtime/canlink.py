@@ -43,12 +43,17 @@ class CanLink:
         from firmware_bridge import frames
         from firmware_bridge.protocol import CONTROLLER_TX
         from firmware_bridge.receiver import Receiver
+        from firmware_bridge.transmitter import RollingCounter
 
         self.cfg, self.log, self.clock = cfg, log, clock
         self._frames = frames
         self._owns_bus = bus is None
         self.bus = bus
         self.tx = None
+        # The link owns the E2E rolling counters (not each Transmitter): a frame drawn while no
+        # bus is open, and every reopen, continue one sequence, so the controller never sees a
+        # counter repeat when the bus comes up late.
+        self.counters = RollingCounter()
         self.rx = Receiver(messages=CONTROLLER_TX, clock=clock)
         self._lock = threading.RLock()  # one sender at a time: counters, retries, reopen
         self._stop = threading.Event()
@@ -78,11 +83,9 @@ class CanLink:
     def _attach(self, bus):
         from firmware_bridge.transmitter import Transmitter
 
-        counters = self.tx.counters if self.tx is not None else None
         self.bus = bus
         self.tx = Transmitter(bus)
-        if counters is not None:  # keep the rolling counters going across a reopen
-            self.tx.counters = counters
+        self.tx.counters = self.counters  # one sequence across opens (see __init__)
 
     def _try_open(self, first=False):
         try:
@@ -149,7 +152,7 @@ class CanLink:
             self._reopen()
 
     def _next(self, name):
-        return self.tx.counters.next(name) if self.tx is not None else 0
+        return self.counters.next(name)
 
     def send_command(self, cmd) -> bool:
         """A runtime.command.Command as the turn command (its E2E counter: .last_turn_counter)."""

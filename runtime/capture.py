@@ -63,7 +63,8 @@ class Capture:
         while not self.stop_event.is_set():
             try:
                 src = self.open_source()
-            except CameraLost as e:
+            except Exception as e:  # noqa: BLE001 - CameraLost, or e.g. PermissionError: retry, never die
+                e = e if isinstance(e, CameraLost) else CameraLost(f"{type(e).__name__}: {e}")
                 self.counts["open_failures"] += 1
                 self._set_state("lost" if self.counts["opens"] or self.state == "lost" else "opening", str(e))
                 if self.state == "opening" and self.counts["open_failures"] == 1:
@@ -78,13 +79,14 @@ class Capture:
             try:
                 self._read_loop(src)
                 backoff = self.retry_initial_s
-            except CameraLost as e:
-                self.counts["losses"] += 1
-                self._set_state("lost", str(e))
-                backoff = self.retry_initial_s  # it was working: try again soon, then back off
             except SourceEnded as e:
                 self._set_state("ended", str(e))
                 return
+            except Exception as e:  # noqa: BLE001 - CameraLost, or any read error: reopen
+                e = e if isinstance(e, CameraLost) else CameraLost(f"{type(e).__name__}: {e}")
+                self.counts["losses"] += 1
+                self._set_state("lost", str(e))
+                backoff = self.retry_initial_s  # it was working: try again soon, then back off
             finally:
                 try:
                     src.close()

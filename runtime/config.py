@@ -232,6 +232,10 @@ def load_config(path=DEFAULT_PATH) -> RuntimeConfig:
         text = path.read_text()
     except FileNotFoundError:
         raise ConfigError(f"{path}: configuration file not found") from None
+    except UnicodeDecodeError as e:
+        raise ConfigError(f"{path}: not UTF-8 text (byte {e.start}): a TOML file is UTF-8") from None
+    except OSError as e:
+        raise ConfigError(f"{path}: cannot read: {e.strerror or e}") from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
@@ -248,10 +252,14 @@ def resolve_paths(cfg: RuntimeConfig, base: Path) -> RuntimeConfig:
             return p
         return str((base / p).resolve())
 
+    # a camera device ("v4l2:/dev/video0", "0", or anything under kind = "v4l2") names a device,
+    # not a file beside the config
+    device = cfg.camera.kind == "v4l2" or cfg.camera.source.startswith("v4l2:")
+
     return replace(
         cfg,
         model=replace(cfg.model, path=fix(cfg.model.path)),
-        camera=replace(cfg.camera, source=fix(cfg.camera.source), calibration=fix(cfg.camera.calibration)),
+        camera=replace(cfg.camera, source=cfg.camera.source if device else fix(cfg.camera.source), calibration=fix(cfg.camera.calibration)),
         debug=replace(cfg.debug, candump_log=fix(cfg.debug.candump_log), snapshot_dir=fix(cfg.debug.snapshot_dir),
                       stats_path=fix(cfg.debug.stats_path), frame_log=fix(cfg.debug.frame_log)))
 

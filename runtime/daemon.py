@@ -50,6 +50,10 @@ class Daemon:
         self.stop_reason = ""
         self.period = 1.0 / cfg.camera.fps
         self.stale_s = cfg.deadline.stale_frame_ms / 1000.0
+        # No new frame this long after the newest: cover the controller with a stop.  At least
+        # 1.5 frame periods, so that a slow camera (10 fps and under, with the default 100 ms)
+        # does not get a stop between every two frames; never shorter than stale_frame_ms.
+        self.no_frame_s = max(self.stale_s, 1.5 * self.period)
         self.counts = {"processed": 0, "stale": 0, "model_errors": 0, "prep_errors": 0, "fault_stops": 0,
                        "overruns": 0, "deadline_misses": 0, "loop_errors": 0, "superseded": 0}
         self.latency = LatencyHistogram()  # capture -> turn command on the bus
@@ -64,6 +68,7 @@ class Daemon:
         self.state = "starting"
         self.capture = self.link = self.model = None
         self._frame_log = None
+        self._frame_log_buffering = 1 << 16  # bytes (tests: 1, line-buffered)
         self._snapshots = None
 
     # --- health ---------------------------------------------------------------------------
@@ -89,7 +94,7 @@ class Daemon:
             state = "fault"
         elif self.last_processed_time is None:
             state = "starting"
-        elif faults or now - self.last_processed_time > self.stale_s:
+        elif faults or now - self.last_processed_time > self.no_frame_s:
             state = "degraded"
         else:
             state = "running"
@@ -181,13 +186,30 @@ class Daemon:
         if on_time:
             self.notifier.watchdog(done)
         if self._frame_log is not None:
-            self._frame_log.write(json.dumps({
+            self._log_frame({
                 "seq": frame.seq, "index": frame.index, "capture": round(frame.capture_time, 6),
                 "sent": round(sent, 6), "counter": self.link.last_turn_counter, "wanted": wanted,
                 "command": cmd.direction,
-                "drivable": list(cmd.drivable)}) + "\n")
+                "drivable": list(cmd.drivable)})
         if self._snapshots is not None:
             self._snapshots.offer(done, image, affs, cmd)
+
+    def _log_frame(self, record: dict):
+        """One line of the debug frame log.  The command is already on the bus: a full disk or a
+        lost file turns the log off (said once) rather than failing the frame, which would put
+        a stop after every command."""
+        try:
+            self._frame_log.write(json.dumps(record) + "\n")
+        except OSError as e:
+            self.log(f"frame log {self.cfg.debug.frame_log}: {e.strerror or e}; frame log off")
+            self._close_frame_log()
+
+    def _close_frame_log(self):
+        log, self._frame_log = self._frame_log, None
+        try:
+            log.close()
+        except OSError:  # its last buffer could not be written: said already, or said now
+            self.log(f"frame log {self.cfg.debug.frame_log}: its last lines could not be written")
 
     def _loop(self):
         cap = self.capture
@@ -211,7 +233,7 @@ class Daemon:
                     self.stop_reason = cap.error or "source ended"
                     return
                 newest = cap.last_good_time if cap.last_good_time is not None else start
-                if cap.state in ("lost", "opening") or now - newest >= self.stale_s:
+                if cap.state in ("lost", "opening") or now - newest >= self.no_frame_s:
                     # nothing usable by the deadline: cover the controller with a stop, every period
                     if now - last_stop >= self.period * 0.9 or self.last_command is None or \
                             self.last_command.direction != "stop":
@@ -224,7 +246,7 @@ class Daemon:
                         last_stop = now
                     wait_s = self.period
                 else:
-                    wait_s = max(0.001, newest + self.stale_s - now)  # wake exactly at the deadline
+                    wait_s = max(0.001, newest + self.no_frame_s - now)  # wake exactly at the deadline
                 continue
             if frame.seq > last_seq + 1:
                 # frames captured while the last one was processed: the newest wins, the rest are
@@ -246,7 +268,7 @@ class Daemon:
                 self._send_stop("internal error", now)
                 if self.counts["loop_errors"] <= 3:
                     self.log(f"frame {frame.seq}: {type(e).__name__}: {e}")
-            wait_s = max(0.001, frame.capture_time + self.stale_s - self.clock())
+            wait_s = max(0.001, frame.capture_time + self.no_frame_s - self.clock())
 
     # --- life -----------------------------------------------------------------------------
     def _setup_parts(self):
@@ -276,7 +298,7 @@ class Daemon:
         f = cfg.filter
         self.filter = TemporalFilter(layout.classes, f.k, f.n, f.distance_alpha, f.reset_after_ms / 1000.0)
         if cfg.debug.frame_log:
-            self._frame_log = open(cfg.debug.frame_log, "w", buffering=1 << 16)
+            self._frame_log = open(cfg.debug.frame_log, "w", buffering=self._frame_log_buffering)
         if cfg.debug.snapshot_dir:
             from .snapshot import SnapshotWriter
 
@@ -332,7 +354,7 @@ class Daemon:
         if self._snapshots is not None:
             self._snapshots.close()
         if self._frame_log is not None:
-            self._frame_log.close()
+            self._close_frame_log()
         self.notifier.close()
         self.log(f"stopped ({self.stop_reason or 'error'}): {self.counts['processed']} frames processed")
         if self.cfg.debug.stats_path:

@@ -31,3 +31,18 @@ def test_bench_three_processes_with_a_pulled_camera(tmp_path):
     assert sh["exit_status"] == 0 and sh["exit_s"] < 1.0 and sh["last_command_at_controller"] == "stop"
     assert {"READY", "WATCHDOG", "STATUS", "STOPPING"} <= set(res["notify"])
     assert 0 < res["rss_mb"]["peak"] < 400
+
+
+def test_bench_without_the_source_tree_names_the_option_to_pass(tmp_path, monkeypatch):
+    """The built-in model and drive come from tests/ of the source tree; an install without it
+    gets a one-line error naming --model / --drive, not an import error."""
+    import pytest
+
+    from runtime import bench
+    from runtime.errors import TraceNetError
+
+    monkeypatch.setitem(sys.modules, "tests", None)   # `from tests import ...` -> ImportError
+    with pytest.raises(TraceNetError, match=r"no --drive given .* pass --drive DRIVE"):
+        bench.generated_drive(tmp_path / "d")
+    with pytest.raises(TraceNetError, match=r"no --model given .* pass --model MODEL.onnx"):
+        bench.tiny_model(tmp_path / "m.onnx", heavy=False)

@@ -91,6 +91,21 @@ def test_bad_toml_and_missing_file(tmp_path):
         load_config(p)
     with pytest.raises(ConfigError, match="not found"):
         load_config(tmp_path / "nope.toml")
+    p.write_bytes(b"\xff\xfe[model]\n")
+    with pytest.raises(ConfigError, match=f"^{p}: not UTF-8 text \\(byte 0\\)"):
+        load_config(p)
+    with pytest.raises(ConfigError, match=f"^{tmp_path}: cannot read"):
+        load_config(tmp_path)   # a folder
+
+
+def test_a_camera_device_is_not_a_path_beside_the_config(tmp_path):
+    """Relative sources are files beside the config; a V4L2 device spec is a device."""
+    p = tmp_path / "runtime.toml"
+    for source, kind in (("v4l2:/dev/video0", "auto"), ("v4l2:2", "auto"), ("video2", "v4l2"), ("1", "auto")):
+        p.write_text(f'[camera]\nsource = "{source}"\nkind = "{kind}"\n')
+        assert load_config(p).camera.source == source
+    p.write_text('[camera]\nsource = "video2"\n')
+    assert load_config(p).camera.source == str(tmp_path / "video2")
 
 
 def test_cli_prints_one_line_error_and_exits_1(tmp_path):

@@ -318,3 +318,48 @@ def test_python_can_own_configuration_is_honoured(tmp_path, model, monkeypatch):
     assert cfg.can.bus == {}
     d, tap = run_to_end(cfg, ch, timeout=5)
     assert d.rc == 0 and len(tap.commands()) >= 8 and tap.commands()[-1][1].direction == "stop"
+
+
+def test_a_slow_camera_gets_no_stop_between_frames(tmp_path, model):
+    """5 fps (200 ms between frames, the default stale_frame_ms 100): the no-fresh-frame deadline
+    is 1.5 frame periods, so the controller sees one command per frame and no stop between them;
+    a frame's own age is still held to stale_frame_ms (none is stale here)."""
+    ch = channel_name()
+    cfg = make_config(model, drive(tmp_path / "d", [{"straight": STRAIGHT}] * 12, fps=5.0), ch, camera={"fps": 5.0})
+    tap = BusTap(ch, intent="straight")
+    try:
+        tap.wait_for(lambda: tap.of("NavigatorIntent") is not None, what="tap")
+        with DaemonThread(cfg) as d:
+            d.thread.join(8)
+        time.sleep(0.05)
+    finally:
+        tap.close()
+    assert d.rc == 0 and d.daemon.counts["processed"] + d.daemon.counts["superseded"] == 12
+    assert d.daemon.counts["deadline_misses"] == 0 and d.daemon.counts["stale"] == 0
+    dirs = [c.direction for _, c in tap.commands()]
+    first = dirs.index("straight")
+    # from the first straight (k-of-n needs a few frames) to the shutdown stop: straight only
+    assert dirs[first:-1] == ["straight"] * (len(dirs) - 1 - first) and dirs[-1] == "stop"
+
+
+@pytest.mark.skipif(not __import__("os").path.exists("/dev/full"), reason="no /dev/full on this system")
+def test_a_frame_log_on_a_full_disk_is_turned_off_not_a_stop(tmp_path, model):
+    """debug.frame_log on a full disk (/dev/full): the command is already sent, so the log is
+    turned off with one line, and no frame gets a stop for it."""
+    ch = channel_name()
+    cfg = make_config(model, drive(tmp_path / "d", [{"straight": STRAIGHT}] * 30), ch,
+                      debug={"frame_log": "/dev/full"})
+    tap = BusTap(ch, intent="straight")
+    try:
+        tap.wait_for(lambda: tap.of("NavigatorIntent") is not None, what="tap")
+        with DaemonThread(cfg) as d:
+            d.daemon._frame_log_buffering = 1   # line-buffered: the disk is full from the first line
+            d.thread.join(8)
+        time.sleep(0.05)
+    finally:
+        tap.close()
+    assert d.rc == 0 and d.error is None and d.daemon.counts["loop_errors"] == 0
+    assert sum("frame log /dev/full" in m and "frame log off" in m for m in d.logs) == 1
+    dirs = [c.direction for _, c in tap.commands()]
+    first = dirs.index("straight")
+    assert dirs[first:-1] == ["straight"] * (len(dirs) - 1 - first)

@@ -206,3 +206,42 @@ def test_camera_follows_the_crop_and_resize():
     level = pinhole(1280, 720, 90.0)
     level.rpy = np.zeros(3)
     assert level.bearing_deg(0.0) == pytest.approx(45.0, abs=1e-6)  # left edge of a level 90-degree camera
+
+
+def test_capture_survives_errors_other_than_a_lost_camera(tmp_path):
+    """A PermissionError opening the camera (the service user not yet in its group) and an
+    OSError while reading are a lost camera: logged, retried with backoff, recovered; the
+    capture thread never dies of them."""
+    stop = threading.Event()
+    cfg = CameraConfig(source=str(_folder(tmp_path / "f", 20)), fps=100.0, retry_initial_s=0.02, retry_max_s=0.05)
+    real = source_factory(cfg, stop)
+    calls = {"open": 0}
+
+    def flaky_open():
+        calls["open"] += 1
+        if calls["open"] <= 2:
+            raise PermissionError(13, "Permission denied", str(tmp_path / "f"))
+        src = real()
+        if calls["open"] == 3:  # the first source that opens breaks on its third read
+            reads, read = {"n": 0}, src.read
+
+            def broken_read():
+                reads["n"] += 1
+                if reads["n"] == 3:
+                    raise OSError(5, "Input/output error")
+                return read()
+            src.read = broken_read
+        return src
+
+    logs = []
+    cap = Capture(flaky_open, stop, cfg.retry_initial_s, cfg.retry_max_s, logs.append).start()
+    try:
+        deadline = time.monotonic() + 3.0
+        while cap.counts["opens"] < 2 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert cap._thread.is_alive() and cap.counts["open_failures"] == 2 and cap.counts["losses"] == 1
+        assert cap.counts["opens"] == 2 and cap.wait_newer(cap.latest.seq if cap.latest else 0, 2.0) is not None
+        assert cap.state == "ok"
+    finally:
+        cap.stop()
+    assert any("PermissionError" in m for m in logs) and any("OSError" in m and "Input/output" in m for m in logs)

@@ -263,3 +263,22 @@ def test_install_service_new_model_updates_the_kept_pin(tmp_path):
     _install(tmp_path, "--model", str(second))
     assert "# edited on the robot" in conf.read_text()
     assert load_config(conf).model.sha256 == sha256_file(second)
+
+
+def test_install_service_warns_when_protecthome_hides_the_python(tmp_path):
+    """ProtectHome=yes hides /home, /root and /run/user from the service: a venv made from a
+    Python there cannot start, and install-service says so (it still installs: a staging root
+    may be built on a developer's machine)."""
+    from tracenet.commands.install_service import hidden_python
+
+    venv = tmp_path / "venv"
+    (venv / "bin").mkdir(parents=True)
+    (venv / "bin" / "python").write_text("")
+    (venv / "pyvenv.cfg").write_text("home = /home/alice/.pyenv/versions/3.11.7/bin\ninclude-system-site-packages = false\n")
+    assert hidden_python(venv) == "/home/alice/.pyenv/versions/3.11.7/bin"
+    r = subprocess.run([sys.executable, "-m", "tracenet.cli", "install-service", "--root", str(tmp_path / "r"),
+                        "--venv", str(venv)], cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and "warning: the venv's Python lies under /home/alice" in r.stderr, r.stderr
+    (venv / "pyvenv.cfg").write_text("home = /usr/bin\n")
+    assert hidden_python(venv) == ""
+    assert hidden_python("/root/x") == "/root/x" and hidden_python("/rooted") == ""

@@ -25,6 +25,31 @@ def add_arguments(p):
     p.add_argument("--force", action="store_true", help="overwrite an existing runtime.toml")
 
 
+# The unit's ProtectHome=yes makes these unreachable to the service: a venv (or the Python it was
+# made from) in one of them cannot start.
+HIDDEN_FROM_SERVICE = ("/home", "/root", "/run/user")
+
+
+def hidden_python(venv) -> str:
+    """Where the service could not reach the venv's interpreter (ProtectHome=yes): the path
+    under /home, /root or /run/user of the venv itself or of its base Python (pyvenv.cfg
+    `home`), or "" when neither is."""
+    from pathlib import Path
+
+    venv = Path(venv).resolve()
+    places = [str(venv)]
+    cfg = venv / "pyvenv.cfg"
+    if cfg.is_file():
+        for line in cfg.read_text(errors="replace").splitlines():
+            key, _, value = line.partition("=")
+            if key.strip() == "home" and value.strip():
+                places.append(str(Path(value.strip()).resolve()))
+    for place in places:
+        if any(place == top or place.startswith(top + "/") for top in HIDDEN_FROM_SERVICE):
+            return place
+    return ""
+
+
 def _stage(root, path):
     from pathlib import Path
 
@@ -76,6 +101,11 @@ def run(args) -> int:
         subprocess.run([str(venv / "bin" / "pip"), "install", "-q", str(repo)], check=True)
     else:
         print(f"venv: {venv} already there")
+    hidden = hidden_python(venv)
+    if hidden:
+        print(f"warning: the venv's Python lies under {hidden}, which the unit's ProtectHome=yes hides from the "
+              "service: it will not start. Make the venv from a system Python (e.g. /usr/bin/python3 -m tracenet.cli "
+              "install-service), or add a drop-in with ProtectHome=read-only", file=sys.stderr)
 
     # 2. the model and the configuration
     config_path = _stage(root, f"{confdir}/runtime.toml")

@@ -1,0 +1,46 @@
+"""runtime.canlink.CanLink on python-can's virtual bus: its E2E counters across a late open."""
+import time
+
+import can
+
+import runtime.canlink as canlink
+from firmware_bridge.protocol import RUNTIME_TX
+from firmware_bridge.receiver import Receiver
+from runtime.command import stop_command
+from runtime.config import parse_config
+from tests.runtime_harness import channel_name
+
+
+def test_a_bus_that_opens_late_keeps_one_counter_sequence(monkeypatch):
+    """The first open fails (can0 not up yet at boot); the first send opens it.  The frames the
+    controller sees carry counters 0, 1, 2, 3 and pass its E2E check: the counter drawn before
+    the bus opened is not drawn again from 0 by the new transmitter (which the controller would
+    reject as a repeated counter)."""
+    ch = channel_name()
+    cfg = parse_config({"can": {"interface": "virtual", "channel": ch}}).can
+    real, calls = canlink.open_bus, {"n": 0}
+
+    def late(kwargs):
+        calls["n"] += 1
+        if calls["n"] == 1:
+            raise canlink.CanOpenError("can0: no such device (not up yet)")
+        return real(kwargs)
+
+    monkeypatch.setattr(canlink, "open_bus", late)
+    tap = can.Bus(interface="virtual", channel=ch)
+    link = canlink.CanLink(cfg, log=lambda m: None)
+    try:
+        assert link.bus is None
+        link._next_open = 0.0  # no backoff wait in the test
+        for _ in range(5):
+            link.send_command(stop_command("test"))
+        rx, seen = Receiver(RUNTIME_TX), []
+        deadline = time.monotonic() + 2.0
+        while len(seen) < 4 and time.monotonic() < deadline:
+            m = tap.recv(0.1)
+            if m is not None:
+                seen.append((m.data[1] & 0xF, rx.feed(m).kind))
+    finally:
+        link.close()
+        tap.shutdown()
+    assert [c for c, _ in seen] == [0, 1, 2, 3] and all(k == "ok" for _, k in seen), seen
