@@ -222,18 +222,18 @@ def test_oracle_targets_fill_unknowns_from_truth_and_follow_the_mirror():
                            {"direction": "straight", "u": 250.0, "v": 140.0, "visible": True}]}
     lab = PartialLabel(CLASSES.index("left"), 100.0, 150.0, 0.0)
     s = View("S", 0, 90, 224, targets_for("S", lab))  # x 0..224: holds left's zone, not straight's
-    oracle_targets(s, row, lab.cls)
+    oracle_targets(s, row, lab.cls, (314, 640))
     assert list(s.targets["ml"]) == [0.0, 1.0, -1.0]   # straight's zone straddles the edge; right absent
     far = View("S", 400, 90, 224, targets_for("S", PartialLabel(0, 500.0, 150.0, 15.0)))
-    oracle_targets(far, row, 0)
+    oracle_targets(far, row, 0, (314, 640))
     assert list(far.targets["ml"]) == [1.0, -1.0, -1.0]  # left's zone is disjoint from x 400..624
     # mirrored frame (width 640): truth's left is now right, at u = 539
     m = View("P", 400, 90, 224, targets_for("P", PartialLabel(0, 500.0, 150.0, 15.0)))
-    oracle_targets(m, row, 0, mirror_width=640)
+    oracle_targets(m, row, 0, (314, 640), mirrored=True)
     assert list(m.targets["ml"]) == [1.0, -1.0, 1.0]
     hidden = {"affordances": [{"direction": "right", "visible": False}]}
     v = View("N", 0, 0, 224, targets_for("N", lab))
-    oracle_targets(v, hidden, lab.cls)
+    oracle_targets(v, hidden, lab.cls, (314, 640))
     assert list(v.targets["ml"]) == [-1.0, -1.0, 0.0]  # invisible: unknown; the assigned class keeps -1
 
 
@@ -244,17 +244,26 @@ def test_extra_labels_are_located_positives_and_negatives_and_the_rest_stays_unk
     straight = PartialLabel(CLASSES.index("straight"), 300.0, 140.0, 15.0)
     left = PartialLabel(CLASSES.index("left"), 120.0, 160.0, 9.0)       # another drive's branch here
     s = View("S", 188, 90, 224, targets_for("S", straight))            # x 188..412: left's zone cut by the edge
-    extra_targets(s, [left])
+    extra_targets(s, [left], (314, 628))
     assert list(s.targets["ml"]) == [1.0, 0.0, 0.0]
     p = View("P", 20, 90, 224, targets_for("P", straight))             # x 20..244: holds left's zone
-    extra_targets(p, [left])
+    extra_targets(p, [left], (314, 628))
     assert list(p.targets["ml"]) == [1.0, 1.0, 0.0]                   # right: no drive went there, unknown
     n = View("N", 404, 90, 224, targets_for("N", straight))            # x 404..628: avoids both zones
-    extra_targets(n, [left])
+    extra_targets(n, [left], (314, 628))
     assert list(n.targets["ml"]) == [-1.0, -1.0, 0.0]
     # mirrored with the frame: the extra becomes a right branch at W - 1 - u
     m = mirror_label(left, 628)
     assert (CLASSES[m.cls], m.u) == ("right", 507.0)
+    # near the border the zone is shifted into the image, as the assigned class's is: a branch
+    # at u = 30 (zone x 0..160) is held by a view at x 0..224; unshifted (-50..110) none could
+    edge = PartialLabel(CLASSES.index("left"), 30.0, 300.0, 4.0)         # and low: zone y 224..314
+    low = View("P", 0, 90, 224, targets_for("P", straight))
+    extra_targets(low, [edge], (314, 628))
+    assert low.targets["ml"][CLASSES.index("left")] == 1.0
+    from train.views import zone_box
+
+    assert zone_box((314, 628), 30.0, 300.0) == (0, 224, 160, 314)
 
 
 def test_absent_directions_are_negative_in_every_view_and_follow_the_mirror():

@@ -24,7 +24,7 @@ from runtime.drivelog import read_drive
 from train.model.config import CLASSES
 from train.model.photometric import SUBSAMPLE, frame_statistics
 from train.views import (KINDS, PartialLabel, crop, mirror_class, mirror_image, mirror_label, outside_zone_cells,
-                         safe_zone, sample_views, stack_targets)
+                         safe_zone, sample_views, stack_targets, zone_box)
 
 
 @dataclass(frozen=True)
@@ -111,13 +111,13 @@ def _by_class(examples) -> list:
     return [np.flatnonzero(cls == c) for c in range(len(CLASSES))]
 
 
-def zone_target(view_box, u: float, v: float, zone_hw=(90, 160)) -> float:
-    """A located class's multi-label target in a view: +1 when its safe zone around (u, v) lies
+def zone_target(view_box, image_hw, u: float, v: float, zone_hw=(90, 160)) -> float:
+    """A located class's multi-label target in a view of an image (H, W): +1 when its safe zone
+    around (u, v) (views.zone_box: shifted into the image, as the assigned class's is) lies
     inside the view (a positive view of it), -1 when the zone is disjoint from the view (a
     negative view of it), 0 (unknown) when the view cuts the zone."""
     x0, y0, x1, y1 = view_box
-    zh, zw = zone_hw
-    zx0, zy0, zx1, zy1 = u - zw / 2, v - zh / 2, u + zw / 2, v + zh / 2
+    zx0, zy0, zx1, zy1 = zone_box(image_hw, u, v, zone_hw)
     if zx0 >= x0 and zx1 <= x1 and zy0 >= y0 and zy1 <= y1:
         return 1.0
     if zx1 <= x0 or zx0 >= x1 or zy1 <= y0 or zy0 >= y1:
@@ -125,21 +125,23 @@ def zone_target(view_box, u: float, v: float, zone_hw=(90, 160)) -> float:
     return 0.0
 
 
-def extra_targets(view, extras, zone_hw=(90, 160)) -> None:
+def extra_targets(view, extras, image_hw, zone_hw=(90, 160)) -> None:
     """Set the view's multi-label entries of the extra (located) classes in place; every other
     class keeps the view's own target (the assigned class) or stays unknown."""
     for e in extras:
-        view.targets["ml"][e.cls] = zone_target(view.box, e.u, e.v, zone_hw)
+        view.targets["ml"][e.cls] = zone_target(view.box, image_hw, e.u, e.v, zone_hw)
 
 
-def oracle_targets(view, truth_row: dict, assigned: int, mirror_width=None, zone_hw=(90, 160)) -> None:
+def oracle_targets(view, truth_row: dict, assigned: int, image_hw, mirrored: bool = False,
+                   zone_hw=(90, 160)) -> None:
     """Complete the view's multi-label target in place from the frame's truth (the oracle).
 
     The assigned class keeps the view's own target.  Every other class: absent from the frame's
     truth -> -1; present with a visible centre whose safe zone lies inside the view -> +1; whose
     zone is disjoint from the view -> -1 (as a negative view); otherwise (or invisible) unknown.
-    mirror_width: the frame was mirrored (left <-> right, u -> W - 1 - u)."""
+    image_hw: the frame's (H, W); mirrored: the frame was mirrored (left <-> right, u -> W - 1 - u)."""
     ml = view.targets["ml"]
+    mirror_width = image_hw[1] if mirrored else None
     present = {}
     for a in truth_row.get("affordances", []):
         name = a["direction"]
@@ -158,7 +160,7 @@ def oracle_targets(view, truth_row: dict, assigned: int, mirror_width=None, zone
         elif present[k] is None:
             ml[k] = 0.0
         else:
-            ml[k] = zone_target(view.box, *present[k], zone_hw)
+            ml[k] = zone_target(view.box, image_hw, *present[k], zone_hw)
 
 
 def oracle_frame_targets(truth_row: dict, mirrored: bool = False) -> np.ndarray:
@@ -267,12 +269,12 @@ class ViewSampler:
                 continue
             view = got[0]
             if extras:
-                extra_targets(view, extras, self.zone_hw)
+                extra_targets(view, extras, img.shape[:2], self.zone_hw)
             for k in absent:  # absent from the whole frame, so from every view of it
                 view.targets["ml"][k] = -1.0
             if self.oracle:
                 row = self.store.drives[ex.drive].truth[ex.frame]
-                oracle_targets(view, row, label.cls, img.shape[1] if mirrored else None, self.zone_hw)
+                oracle_targets(view, row, label.cls, img.shape[:2], mirrored, self.zone_hw)
             pixels = crop(img, view)
             zone = None
             if self.zone_negatives is not None and view.kind in ("S", "P"):

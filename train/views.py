@@ -67,13 +67,19 @@ class View:
         return (self.x0, self.y0, self.x0 + self.size, self.y0 + self.size)
 
 
-def safe_zone(image_hw, label: PartialLabel, zone_hw=(90, 160)) -> tuple:
-    """(x0, y0, x1, y1) of the zone centred on (u, v), shifted to lie inside the image."""
+def zone_box(image_hw, u: float, v: float, zone_hw=(90, 160)) -> tuple:
+    """(x0, y0, x1, y1) of the zone centred on (u, v), shifted to lie inside the image (a centre
+    near the border would otherwise give a zone no view can hold)."""
     h, w = image_hw
     zh, zw = zone_hw
-    zx0 = int(np.clip(round(label.u - zw / 2), 0, w - zw))
-    zy0 = int(np.clip(round(label.v - zh / 2), 0, h - zh))
+    zx0 = int(np.clip(round(u - zw / 2), 0, w - zw))
+    zy0 = int(np.clip(round(v - zh / 2), 0, h - zh))
     return (zx0, zy0, zx0 + zw, zy0 + zh)
+
+
+def safe_zone(image_hw, label: PartialLabel, zone_hw=(90, 160)) -> tuple:
+    """The safe zone of a label's attention centre (zone_box)."""
+    return zone_box(image_hw, label.u, label.v, zone_hw)
 
 
 def targets_for(kind: str, label: PartialLabel, k: int = len(CLASSES)) -> dict:
