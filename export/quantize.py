@@ -119,7 +119,7 @@ def direction_accuracy(path, drive_paths, threads: int = 1) -> dict:
     from train.evaluate import OnnxPredictor
     from train.metrics import CompleteAffordanceScore
 
-    predictor = OnnxPredictor(str(path), threads)
+    predictor = OnnxPredictor(str(path), threads, resize=True)  # existence only, both files on the same frames
     score = CompleteAffordanceScore(predictor.classes, predictor.stride)
     for p in drive_paths:
         drive = read_drive(p)

@@ -56,3 +56,15 @@ def test_evaluate_refuses_a_drive_without_truth(tmp_path):
     assert r.returncode == 1 and r.stderr.startswith("error: ") and "no truth.jsonl" in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "ev" / "evaluation.json").exists()
+
+
+def test_evaluate_refuses_frames_of_another_size_than_the_onnx_input(tmp_path):
+    """An ONNX file takes one size; its decoded u, v are in that size's pixels and truth's in the
+    frame's, so scoring a 1256x628 drive with a 628x314 file would compare the two (it once
+    did, after stretching the frames): one line naming the drive, both sizes and what to do."""
+    model = save_model(tmp_path / "m.onnx")
+    d = write_painted_drive(tmp_path / "big", [{"straight": (628, 300)}] * 2, width=1256, height=628)
+    r = run(model, d, "--out", tmp_path / "ev")
+    assert r.returncode == 1 and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    assert r.stderr.startswith(f"error: {d}: 1256x628 frames, and ") and "takes 628x314" in r.stderr
+    assert "--input-size 628x1256" in r.stderr

@@ -61,11 +61,17 @@ class TorchPredictor:
 
 
 class OnnxPredictor:
-    """An exported model through the runtime's own session (full images only; no top-1 head)."""
+    """An exported model through the runtime's own session (full images only; no top-1 head).
 
-    def __init__(self, path, threads: int = 1):
+    The file takes one input size.  resize=False (scoring against truth): a frame of another
+    size is refused, because the decoded u, v are in the model's pixels and truth's in the
+    frame's.  resize=True (existence only: the teacher, the int8 gate, which compares two
+    files on the same frames): the frame is stretched to the input size."""
+
+    def __init__(self, path, threads: int = 1, resize: bool = False):
         from runtime.inference import ModelSession
 
+        self.path, self.resize = str(path), resize
         self.session = ModelSession(path, threads=threads)
         self.classes = self.session.layout.classes
         self.stride = self.session.layout.attention.stride
@@ -73,9 +79,18 @@ class OnnxPredictor:
     def layout(self, hw):
         return self.session.layout
 
+    def check_size(self, hw, where: str = "frames"):
+        """Refuse frames (H, W) of another size than the file's input, naming both."""
+        s, (h, w) = self.session, hw
+        if (h, w) != (s.height, s.width):
+            raise ValueError(f"{where}: {w}x{h} frames, and {self.path} takes {s.width}x{s.height}: score the "
+                             f"checkpoint (.pt, any size), or export at this size (--input-size {h}x{w})")
+
     def __call__(self, image_bgr):
         s = self.session
         if image_bgr.shape[:2] != (s.height, s.width):
+            if not self.resize:
+                self.check_size(image_bgr.shape[:2])
             import cv2
 
             image_bgr = cv2.resize(image_bgr, (s.width, s.height), interpolation=cv2.INTER_AREA)
@@ -112,6 +127,8 @@ def evaluate(model_path, drive_paths, out_dir, every: int = 1, threshold: float 
         drive = read_drive(path)
         if drive.truth is None:
             raise ValueError(f"{path}: no truth.jsonl to evaluate against")
+        if isinstance(predictor, OnnxPredictor) and len(drive):
+            predictor.check_size(drive.image(0).shape[:2], str(path))   # before any frame is scored
         groups.setdefault(_group(drive), []).append(drive)
     for group, drives in groups.items():
         complete = CompleteAffordanceScore(predictor.classes, predictor.stride)

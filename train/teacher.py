@@ -64,7 +64,7 @@ def teacher_scores(model_path, drives, classes, cache_dir, threads: int = 2, sho
         with np.load(cache) as z:
             if str(z["digest"]) == digest and list(z["keys"]) == keys:
                 return [z[f"d{i}"] for i in range(len(drives))]
-    predictor = OnnxPredictor(model_path, threads)
+    predictor = OnnxPredictor(model_path, threads, resize=True)  # probabilities only
     missing = [c for c in classes if c not in predictor.classes]
     if missing:
         raise ValueError(f"{model_path}: the teacher has no class {', '.join(missing)}")
