@@ -44,6 +44,11 @@ def test_resume_after_kill_equals_uninterrupted(tmp_path):
     # A run killed after its first epoch left last.pt for epoch 1: emulate it by training one
     # epoch of the same schedule's length, then resume with the full schedule.
     train(cfg(tmp_path, "cut", epochs=3, _stop_after_epochs=1), progress=False)
+    # ... and killed in epoch 2 between appending its metrics row and writing its checkpoint,
+    # or halfway through the append: the resumed run must not repeat that row
+    metrics = tmp_path / "cut" / "metrics.csv"
+    row1 = metrics.read_text().splitlines()[1]
+    metrics.write_text(metrics.read_text() + "2" + row1[1:] + "\n" + "3,100,1.")
     resumed = train(cfg(tmp_path, "cut", epochs=3), resume=True, progress=False)
     a, b = weights(tmp_path / "full" / "last.pt"), weights(resumed)
     assert read_payload(resumed)["epoch"] == 2
@@ -253,7 +258,10 @@ def test_cli_rejects_a_non_positive_pos_weight(tmp_path):
                                                      ("--teacher-band", "0.9 0.1", "--teacher-band 0.9 0.1: need 0 <= LO < HI"),
                                                      ("--centre-loss", "left", "--centre-loss 'left': use none, turns, all"),
                                                      ("--centre-weight", "0", "--centre-weight must be positive"),
-                                                     ("--centre-head-only", "", "--centre-head-only needs --centre-loss")])
+                                                     ("--centre-head-only", "", "--centre-head-only needs --centre-loss"),
+                                                     ("--epochs", "0", "--epochs must be >= 1, got 0"),
+                                                     ("--steps", "-1", "--steps must be >= 1, got -1"),
+                                                     ("--lr", "0", "--lr must be positive, got 0.0")])
 def test_cli_rejects_bad_whole_frame_and_anchor_options(tmp_path, option, value, message):
     index = make_labelled_drives(tmp_path)
     r = subprocess.run([sys.executable, "-m", "tracenet.cli", "train", str(index), "--out", str(tmp_path / "o"),

@@ -194,6 +194,16 @@ def validate(model, store, examples, cfg: TraceNetConfig, frozen=(), max_views=3
     return {"val_top1": right1 / n, "val_ml_recall": right_ml / n}
 
 
+def _keep_rows_up_to(csv_path, epochs: int) -> None:
+    """On --resume: metrics.csv keeps the rows of the epochs the checkpoint holds.  A row is
+    appended before its checkpoint is written, so a kill between the two (or in the middle of
+    the append) left a row the resumed run writes again."""
+    lines = csv_path.read_text().splitlines()
+    kept = [lines[0]] + [ln for ln in lines[1:] if ln.split(",", 1)[0].isdigit() and int(ln.split(",", 1)[0]) <= epochs
+                         and len(ln.split(",")) == len(lines[0].split(","))]
+    atomic_write_text(csv_path, "\n".join(kept) + "\n")
+
+
 def _plot_curves(csv_path, png_path):
     import matplotlib
 
@@ -360,6 +370,8 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path
               *(["loss_centre"] if centre_classes(cfg.centre_loss) else []), "val_top1", "val_ml_recall"]
     if rank == 0 and (start_epoch == 0 or not csv_path.exists()):
         atomic_write_text(csv_path, ",".join(fields) + "\n")
+    elif rank == 0:
+        _keep_rows_up_to(csv_path, start_epoch)
     total_steps = cfg.epochs * cfg.steps_per_epoch
     model.train()
     for b in frozen:

@@ -101,6 +101,11 @@ def run(args) -> int:
         raise ValueError(f"--photometric-norm '{args.photometric_norm}': use {', '.join(PHOTOMETRIC_MODES)}")
     if not set(args.views) <= set("SPN") or not args.views:
         raise ValueError(f"--views '{args.views}': use letters from S, P, N")
+    for name in ("epochs", "steps"):
+        if getattr(args, name) < 1:
+            raise ValueError(f"--{name} must be >= 1, got {getattr(args, name)}")
+    if not args.lr > 0:
+        raise ValueError(f"--lr must be positive, got {args.lr}")
     if not args.ml_pos_weight > 0:
         raise ValueError(f"--ml-pos-weight must be positive, got {args.ml_pos_weight}")
     if args.centre_loss not in CENTRE_LOSS_CLASSES:
