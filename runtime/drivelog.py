@@ -201,16 +201,42 @@ def read_camera(path) -> Camera:
     return Camera(w, h, np.array(k).reshape(3, 3), dist, tr, rpy)
 
 
-def read_truth(path, n_frames):
+def _truth_entry(path, n, a, i):
+    """Check one truth affordance (the spec's fields) or raise naming the line and the entry."""
+    where = f"affordances[{i}]"
+    if not isinstance(a, dict) or not isinstance(a.get("direction"), str):
+        raise DriveLogError(path, f"{where} needs a 'direction' name", n)
+    if not isinstance(a.get("visible", True), bool):
+        raise DriveLogError(path, f"{where} ({a['direction']}): 'visible' must be true or false", n)
+    if a.get("visible", True):
+        for key in ("u", "v", "distance_m"):
+            x = a.get(key)
+            if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
+                raise DriveLogError(path, f"{where} ({a['direction']}): a visible entry needs a finite "
+                                          f"'{key}', got {x!r}", n)
+
+
+def read_truth(path, n_frames, images=None):
+    """truth.jsonl: one object per frame in images.txt order (images: those paths, to check
+    each line's `image` against), each affordance as the spec says."""
     path = Path(path)
     rows = []
     for n, s in _data_lines(path):
         try:
-            rows.append(json.loads(s))
+            row = json.loads(s)
         except json.JSONDecodeError as e:
             raise DriveLogError(path, f"invalid JSON: {e.msg}", n) from None
-        if not isinstance(rows[-1], dict) or "affordances" not in rows[-1]:
+        if not isinstance(row, dict) or not isinstance(row.get("affordances"), list):
             raise DriveLogError(path, "each line needs an 'affordances' list", n)
+        for i, a in enumerate(row["affordances"]):
+            _truth_entry(path, n, a, i)
+        if row.get("action") is not None and not isinstance(row["action"], str):
+            raise DriveLogError(path, f"'action' must be a direction name, got {row['action']!r}", n)
+        k = len(rows)
+        if images is not None and k < len(images) and "image" in row and row["image"] != images[k]:
+            raise DriveLogError(path, f"'image' is '{row['image']}', but frame {k} of images.txt is "
+                                      f"'{images[k]}' (truth.jsonl follows images.txt order)", n)
+        rows.append(row)
     if len(rows) != n_frames:
         raise DriveLogError(path, f"{len(rows)} lines, but images.txt lists {n_frames} frames")
     return rows
@@ -273,7 +299,7 @@ def read_drive(root, check_images: bool = False) -> DriveLog:
                 raise DriveLogError(root / "images.txt",
                                     f"image '{rel}' is {img.shape[1]}x{img.shape[0]}, camera.yaml says "
                                     f"{camera.width}x{camera.height}", n)
-    truth = read_truth(root / "truth.jsonl", len(times)) if (root / "truth.jsonl").exists() else None
+    truth = read_truth(root / "truth.jsonl", len(times), rels) if (root / "truth.jsonl").exists() else None
     meta = {}
     if (root / "meta.yaml").exists():
         try:

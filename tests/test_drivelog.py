@@ -77,6 +77,19 @@ CASES = {
                       "'extrinsics.translation' must be a list of 3 numbers"),
     "truth length": (lambda r: (r / "truth.jsonl").write_text('{"affordances": []}\n'), "truth.jsonl: 1 lines, but"),
     "truth json": (lambda r: _corrupt_line(r / "truth.jsonl", 2, "{oops"), "truth.jsonl:2: invalid JSON"),
+    "truth not a list": (lambda r: _corrupt_line(r / "truth.jsonl", 2, '{"affordances": "straight"}'),
+                         "truth.jsonl:2: each line needs an 'affordances' list"),
+    "truth no direction": (lambda r: _corrupt_line(r / "truth.jsonl", 2, '{"affordances": [{"visible": true}]}'),
+                           "truth.jsonl:2: affordances[0] needs a 'direction' name"),
+    "truth visible without u": (lambda r: _corrupt_line(r / "truth.jsonl", 3, json.dumps(
+        {"affordances": [{"direction": "left", "visible": False}, {"direction": "straight", "visible": True,
+                                                                    "v": 1.0, "distance_m": 15.0}]})),
+        "truth.jsonl:3: affordances[1] (straight): a visible entry needs a finite 'u', got None"),
+    "truth nan": (lambda r: _corrupt_line(r / "truth.jsonl", 2, '{"affordances": [{"direction": "left", '
+                                                                 '"visible": true, "u": NaN, "v": 1, "distance_m": 2}]}'),
+                  "truth.jsonl:2: affordances[0] (left): a visible entry needs a finite 'u', got nan"),
+    "truth order": (lambda r: _corrupt_line(r / "truth.jsonl", 4, '{"image": "images/000001.png", "affordances": []}'),
+                    "truth.jsonl:4: 'image' is 'images/000001.png', but frame 3 of images.txt is 'images/000003.png'"),
     "too few fields": (lambda r: _corrupt_line(r / "poses.txt", 5, "0.5 1 2 3"), "poses.txt:5: expected 8 fields"),
 }
 
