@@ -1,5 +1,6 @@
 """Training: epochs, atomic checkpoints, exact resume after a kill, metrics and curves, DDP."""
 import csv
+import json
 import os
 import subprocess
 import sys
@@ -315,3 +316,29 @@ def test_whole_frames_only_oracle_trains_on_every_truth_frame(tmp_path, capsys):
     assert labelled < used <= len(pool) + 1   # every frame but the validation frames
     with pytest.raises(ValueError, match="--batch 0 trains on whole frames only"):
         train(cfg(tmp_path, "none", batch_size=0), progress=False)
+
+
+@pytest.mark.parametrize("edit, message", [
+    ("past_end", "labels.jsonl:12: frame 20: "),
+    ("other_image", "labels.jsonl:3: frame 2 is 'images/000009.png' here and 'images/000002.png' in "),
+    ("frame_count", "labelled with 99 frames, the drive has 12 now (re-run tracenet label)")])
+def test_labels_that_do_not_match_their_drive_are_refused_before_training(tmp_path, edit, message):
+    """A drive re-recorded or re-imported after `tracenet label`: a label past its last frame, a
+    label whose image is another frame's, an index whose frame count is not the drive's ->
+    one line naming the labels file (and line), before any step."""
+    index = make_labelled_drives(tmp_path)
+    labels = next(tmp_path.rglob("labels.jsonl"))
+    lines = labels.read_text().splitlines()
+    if edit == "past_end":
+        lines[-1] = json.dumps({**json.loads(lines[-1]), "frame": 20})
+    elif edit == "other_image":
+        lines[2] = json.dumps({**json.loads(lines[2]), "image": "images/000009.png"})
+    else:
+        idx = json.loads(index.read_text())
+        idx["drives"][0]["frames"] = 99
+        index.write_text(json.dumps(idx))
+    labels.write_text("\n".join(lines) + "\n")
+    r = subprocess.run([sys.executable, "-m", "tracenet.cli", "train", str(index), "--out", str(tmp_path / "o")],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 1 and r.stderr.startswith("error: ") and message in r.stderr, r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1

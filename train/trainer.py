@@ -28,6 +28,7 @@ from runtime.files import atomic_path, atomic_write_text
 from train.checkpoint import read_payload, save_checkpoint, unwrap
 from train.dataset import FrameStore, ViewSampler, examples_from_labels, teacher_examples, truth_examples
 from train.ema import WeightAverage
+from train.labels.labelset import check_against_drives
 from train.losses import TraceNetLoss
 from train.model.config import CLASSES, TraceNetConfig
 from train.model.tracenet import build_model
@@ -295,6 +296,7 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path
     examples = [examples[i] for i in keep]
     train_ex, val_ex = split_examples(examples, cfg.val_fraction, cfg.seed)
     store = FrameStore(drive_paths)
+    check_against_drives(cfg.labels, store.drives)
     if cfg.oracle:
         lacking = [str(p) for p, d in zip(drive_paths, store.drives) if d.truth is None]
         if lacking:

@@ -148,6 +148,35 @@ def read_drive_labels(path):
     return out
 
 
+def check_against_drives(index_path, drives) -> None:
+    """The labels name frames of these drives (DriveLog, in the index's order): each label's
+    frame exists and, where the label gives its `image`, it is that frame's image; the index's
+    frame count is the drive's.  A drive re-recorded or re-imported since `tracenet label` ran
+    would otherwise train on other frames than were labelled, or fail minutes in."""
+    path = Path(index_path)
+    root = path if path.is_dir() else path.parent
+    index = read_index(path)
+    for entry, drive in zip(index["drives"], drives):
+        n = len(drive)
+        if "frames" in entry and int(entry["frames"]) != n:
+            raise LabelFileError(path / INDEX_NAME if path.is_dir() else path,
+                                 f"{entry['drive']}: labelled with {entry['frames']} frames, the drive has {n} "
+                                 "now (re-run tracenet label)")
+        labels = root / entry["labels"]
+        with open(labels) as f:
+            for line, raw in enumerate(f, start=1):
+                if not raw.strip():
+                    continue
+                lab = json.loads(raw)
+                frame = lab["frame"]
+                if frame >= n:
+                    raise LabelFileError(labels, f"frame {frame}: {entry['drive']} has {n} frames", line)
+                if "image" in lab and lab["image"] != drive.frame_paths[frame]:
+                    raise LabelFileError(labels, f"frame {frame} is '{lab['image']}' here and "
+                                                 f"'{drive.frame_paths[frame]}' in {entry['drive']} (re-run tracenet label)",
+                                         line)
+
+
 def read_labels(index_path):
     """[(absolute drive path, [label dict, ...]), ...] in the index's order (for the trainer)."""
     path = Path(index_path)
