@@ -90,17 +90,21 @@ def warn_if_not_forward(camera: Camera, where: str) -> None:
 
 # --- timestamps ---------------------------------------------------------------------------
 def increasing_mask(t_ns: np.ndarray) -> np.ndarray:
-    """Keep-mask for a time series so that the kept microsecond times strictly increase.
+    """Keep-mask for a time series so that the kept times, written in microseconds, strictly
+    increase.
 
-    Drive logs store times with microsecond resolution, so two samples within the same
-    microsecond count as duplicates.  A sample that steps back in time is dropped (the earlier
-    one was kept), which is how a recording with a clock glitch is salvaged.
+    Drive logs store times relative to an origin with microsecond resolution (rounded), so a
+    sample less than 1 µs after the last kept one counts as a duplicate: at least 1000 ns apart,
+    two times stay apart after any integer origin is subtracted and both are rounded (flooring
+    the absolute times instead kept 999,999,900 and 1,000,000,100 ns, which both print as the
+    same microsecond after some origins).  A sample that steps back in time is dropped (the
+    earlier one was kept), which is how a recording with a clock glitch is salvaged.
     """
-    us = np.asarray(t_ns, dtype=np.int64) // 1000
-    keep = np.zeros(len(us), dtype=bool)
+    t = np.asarray(t_ns, dtype=np.int64)
+    keep = np.zeros(len(t), dtype=bool)
     last = None
-    for i, v in enumerate(us):
-        if last is None or v > last:
+    for i, v in enumerate(t):
+        if last is None or v - last >= 1000:
             keep[i] = True
             last = v
     return keep
