@@ -101,11 +101,6 @@ def run(args) -> int:
         subprocess.run([str(venv / "bin" / "pip"), "install", "-q", str(repo)], check=True)
     else:
         print(f"venv: {venv} already there")
-    hidden = hidden_python(venv)
-    if hidden:
-        print(f"warning: the venv's Python lies under {hidden}, which the unit's ProtectHome=yes hides from the "
-              "service: it will not start. Make the venv from a system Python (e.g. /usr/bin/python3 -m tracenet.cli "
-              "install-service), or add a drop-in with ProtectHome=read-only", file=sys.stderr)
 
     # 2. the model and the configuration
     config_path = _stage(root, f"{confdir}/runtime.toml")
@@ -150,6 +145,11 @@ def run(args) -> int:
 
     for w in written:
         print(f"wrote {w}")
+    hidden = hidden_python(venv)
+    if hidden:  # said last, where it is read, and after any error that stops the install
+        print(f"warning: the venv's Python lies under {hidden}, which the unit's ProtectHome=yes hides from the "
+              "service: it will not start. Make the venv from a system Python (e.g. /usr/bin/python3 -m tracenet.cli "
+              "install-service), or add a drop-in with ProtectHome=read-only", file=sys.stderr)
     print("to finish (as root): systemd-sysusers && systemctl daemon-reload && systemctl restart systemd-networkd"
           " && systemctl enable --now tracenet-runtime.service")
     return 0
