@@ -259,7 +259,8 @@ def resolve_paths(cfg: RuntimeConfig, base: Path) -> RuntimeConfig:
     return replace(
         cfg,
         model=replace(cfg.model, path=fix(cfg.model.path)),
-        camera=replace(cfg.camera, source=cfg.camera.source if device else fix(cfg.camera.source), calibration=fix(cfg.camera.calibration)),
+        camera=replace(cfg.camera, source=cfg.camera.source if device else fix(cfg.camera.source),
+                       calibration=fix(cfg.camera.calibration)),
         debug=replace(cfg.debug, candump_log=fix(cfg.debug.candump_log), snapshot_dir=fix(cfg.debug.snapshot_dir),
                       stats_path=fix(cfg.debug.stats_path), frame_log=fix(cfg.debug.frame_log)))
 
