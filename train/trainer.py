@@ -199,10 +199,14 @@ def _keep_rows_up_to(csv_path, epochs: int) -> None:
     """On --resume: metrics.csv keeps the rows of the epochs the checkpoint holds.  A row is
     appended before its checkpoint is written, so a kill between the two (or in the middle of
     the append) left a row the resumed run writes again."""
-    lines = csv_path.read_text().splitlines()
-    kept = [lines[0]] + [ln for ln in lines[1:] if ln.split(",", 1)[0].isdigit() and int(ln.split(",", 1)[0]) <= epochs
-                         and len(ln.split(",")) == len(lines[0].split(","))]
-    atomic_write_text(csv_path, "\n".join(kept) + "\n")
+    header, *rows = csv_path.read_text().splitlines()
+    n_fields = len(header.split(","))
+
+    def held(row):   # a whole row (a cut-off append has fewer fields) of an epoch up to `epochs`
+        fields = row.split(",")
+        return len(fields) == n_fields and fields[0].isdigit() and int(fields[0]) <= epochs
+
+    atomic_write_text(csv_path, "\n".join([header, *filter(held, rows)]) + "\n")
 
 
 def _plot_curves(csv_path, png_path):

@@ -173,8 +173,8 @@ def check_against_drives(index_path, drives) -> None:
                     raise LabelFileError(labels, f"frame {frame}: {entry['drive']} has {n} frames", line)
                 if "image" in lab and lab["image"] != drive.frame_paths[frame]:
                     raise LabelFileError(labels, f"frame {frame} is '{lab['image']}' here and "
-                                                 f"'{drive.frame_paths[frame]}' in {entry['drive']} (re-run tracenet label)",
-                                         line)
+                                                 f"'{drive.frame_paths[frame]}' in {entry['drive']} "
+                                                 "(re-run tracenet label)", line)
 
 
 def read_labels(index_path):
