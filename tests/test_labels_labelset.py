@@ -40,6 +40,47 @@ def test_round_trip_and_exact_format(tmp_path):
 
 def test_unique_names():
     assert unique_names(["a", "a", "b/c", "", "a"]) == ["a", "a_2", "b_c", "drive", "a_3"]
+    # a suffix never takes another drive's own name, before or after it
+    assert unique_names(["run", "run", "run_2"]) == ["run", "run_3", "run_2"]
+    assert unique_names(["run_2", "run", "run"]) == ["run_2", "run", "run_3"]
+
+
+def test_drives_named_like_suffixes_keep_their_own_labels(tmp_path):
+    drives = [{"name": n, "drive": str(tmp_path / f"d{i}"), "frames": 10, "labels": [label(i)]}
+              for i, n in enumerate(["run", "run", "run_2"])]
+    index_path = write_labels(tmp_path / "out", "0.1.0", {}, 0, drives)
+    got = read_labels(index_path)
+    assert [labs[0]["frame"] for _, labs in got] == [0, 1, 2]  # each drive reads its own file
+
+
+def test_an_index_naming_one_file_twice_is_refused(tmp_path):
+    index_path = write_two(tmp_path)
+    index = json.loads(index_path.read_text())
+    index["drives"][1]["labels"] = index["drives"][0]["labels"]
+    index_path.write_text(json.dumps(index))
+    with pytest.raises(LabelFileError, match=r"drives\[1\] names the label file demo_00/labels.jsonl of drives\[0\]"):
+        read_index(index_path)
+
+
+def test_a_rerun_removes_the_old_index_before_replacing_label_files(tmp_path, monkeypatch):
+    """An interrupted rerun must not leave the first run's index describing the second run's files."""
+    index_path = write_two(tmp_path)
+    import train.labels.labelset as labelset
+    real, calls = labelset.atomic_write_text, []
+
+    def dies_on_second_file(path, text):
+        calls.append(path)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        real(path, text)
+    monkeypatch.setattr(labelset, "atomic_write_text", dies_on_second_file)
+    drives = [{"name": "demo_00", "drive": str(tmp_path / "d0"), "frames": 10, "labels": [label(1)]},
+              {"name": "demo 00", "drive": str(tmp_path / "d1"), "frames": 4, "labels": []}]
+    with pytest.raises(KeyboardInterrupt):
+        write_labels(tmp_path / "out", "0.1.0", {"max_distance": 8.0}, 7, drives)
+    assert not index_path.exists()
+    with pytest.raises(LabelFileError, match="missing label index"):
+        read_labels(tmp_path / "out")
 
 
 def test_bad_files_name_file_and_line(tmp_path):

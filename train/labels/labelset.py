@@ -35,12 +35,19 @@ def safe_name(name: str) -> str:
 
 
 def unique_names(names):
-    seen, out = {}, []
-    for n in names:
-        base = safe_name(n)
-        k = seen.get(base, 0)
-        seen[base] = k + 1
-        out.append(base if k == 0 else f"{base}_{k + 1}")
+    """Folder-safe names, made unique by a suffix _2, _3, ... that no other name holds:
+    ["run", "run", "run_2"] gives run, run_3, run_2 (the suffix is checked against every name,
+    not only those with the same base, or two drives would share one labels.jsonl)."""
+    bases = [safe_name(n) for n in names]
+    used, out = set(), []
+    for i, base in enumerate(bases):
+        cand, k = base, 1
+        # a later drive's own name is kept for it: a suffix never takes it
+        while cand in used or (cand != base and cand in bases[i + 1:]):
+            k += 1
+            cand = f"{base}_{k}"
+        used.add(cand)
+        out.append(cand)
     return out
 
 
@@ -51,6 +58,9 @@ def write_labels(out_dir, version: str, params: dict, seed: int, drives):
     Returns the index path.
     """
     out_dir = Path(out_dir)
+    # an index left by an earlier run would describe the label files this run is replacing:
+    # it goes first, so an interrupted run leaves no index rather than a wrong one
+    (out_dir / INDEX_NAME).unlink(missing_ok=True)
     entries = []
     for name, d in zip(unique_names([d["name"] for d in drives]), drives):
         rel = f"{name}/labels.jsonl"
@@ -93,6 +103,10 @@ def read_index(index_path) -> dict:
         for key in DRIVE_KEYS:
             if not isinstance(d, dict) or key not in d:
                 raise LabelFileError(path, f"drives[{i}] lacks '{key}'")
+    rels = [d["labels"] for d in index["drives"]]
+    for i, rel in enumerate(rels):
+        if rel in rels[:i]:
+            raise LabelFileError(path, f"drives[{i}] names the label file {rel} of drives[{rels.index(rel)}]")
     return index
 
 
