@@ -127,6 +127,35 @@ def test_a_gap_splits_the_drive_and_is_not_labelled_across(drives, tmp_path, cap
     assert gappy["reasons"]["in a break"] >= 25  # 6 s at 5 frames/s
 
 
+def test_the_rest_of_a_cut_turn_is_not_called_straight(drives, tmp_path, capsys):
+    """A recording that starts inside a turn, and one whose pose gap falls inside it, hold only the
+    turn's last degrees: too few for the min-turn rule on their own, but the other drives' passes
+    through the same reference nodes say it is a turn (were it measured on the piece alone, those
+    frames would be labelled straight at 15 m, where truth and the whole drives say left)."""
+    _, paths = drives
+    rng = np.random.default_rng(5)
+    route = S.build_route()  # first turn: left, R 8 m, 90 degrees, s = 30 .. 42.6 m
+    late = S.write_scripted_drive(tmp_path / "starts_in_turn", S.drive(route, rng, s_from=40.0))
+    whole = S.drive(route, rng)
+    t = whole.poses.t
+    cut = (t > t[0] + 25.0) & (t < t[0] + 30.0)  # inside the first left turn
+    whole.poses = Poses(t[~cut], whole.poses.p[~cut], whole.poses.q[~cut])
+    gappy = S.write_scripted_drive(tmp_path / "gap_in_turn", whole)
+    rc, text, _ = run(["label", paths[0], paths[1], str(late), str(gappy), "--out", str(tmp_path / "o"), *SWEEPS,
+                       "--no-figures"], capsys)
+    assert rc == 0 and "gap_in_turn: pose gap" in text
+    for path, labels in read_labels(tmp_path / "o"):
+        if not path.endswith(("starts_in_turn", "gap_in_turn")):
+            continue
+        d = read_drive(path)
+        t_turn = t[0] + 25.0 if path.endswith("gap_in_turn") else d.frame_times[0]
+        after = [lab for lab in labels if t_turn <= lab["t"] <= t_turn + 10.0]
+        on_turn = [lab for lab in after if d.truth[lab["frame"]]["action"] == "left"]
+        called_straight = [lab["frame"] for lab in on_turn if lab["direction"] == "straight"]
+        # the turn's last frame may fall either side, as on whole drives; cut on the piece, 11-12 frames did
+        assert on_turn and len(called_straight) <= 2, (path, called_straight)
+
+
 def test_bad_arguments(drives, tmp_path, capsys):
     _, paths = drives
     rc, _, err = run(["label", paths[0], "--out", str(tmp_path / "o"), "--max-distance", "0"], capsys)

@@ -105,11 +105,39 @@ def track_labels(tracks, seg: Segmentation, params: "LabelParams"):
     for tr, nodes in zip(tracks, seg.track_nodes):
         state = seg.node_state[nodes]
         strength = np.abs(np.array([mean_of[int(k)] for k in state])) if len(state) else np.zeros(0)
+        # a piece cut by a pose gap or by the recording's start or end may hold only part of a
+        # turn: at its ends the turn is measured on the reference, which holds every drive's part
+        ends = (turn_through(seg, tracks, nodes[0]), turn_through(seg, tracks, nodes[-1])) if len(nodes) else (0, 0)
         cls = clean_turns(seg.node_class[nodes], strength, tr.yaw, params.stage_ratio,
-                          np.radians(params.min_turn_deg), max(1, int(round(1.5 / params.features.ds))))
+                          np.radians(params.min_turn_deg), max(1, int(round(1.5 / params.features.ds))),
+                          ends_turned=ends)
         p = consensus_path(tr, nodes, seg.reference) if params.path == "consensus" else tr.p
         out.append(TrackLabels(tr.t, p, cls, state))
     return out
+
+
+def turn_through(seg: Segmentation, tracks, node: int) -> float:
+    """Heading change (rad) of the largest turn through a reference node: over every track that
+    passed it, the run of the node's class holding that pass, from the sample before the run to
+    the one after it; 0 for a straight node.  (The reference's chains break wherever a piece
+    starts or ends, so the tracks, not the chains, say how far a turn goes.)"""
+    v = seg.node_class[node]
+    best = 0.0
+    if v == 0:
+        return best
+    for tr, nodes in zip(tracks, seg.track_nodes):
+        hits = np.nonzero(nodes == node)[0]
+        if not len(hits):
+            continue
+        same = seg.node_class[nodes] == v
+        i = int(hits[0])
+        lo, hi = i, i
+        while lo > 0 and same[lo - 1]:
+            lo -= 1
+        while hi < len(nodes) - 1 and same[hi + 1]:
+            hi += 1
+        best = max(best, float(abs(tr.yaw[min(hi + 1, len(nodes) - 1)] - tr.yaw[max(lo - 1, 0)])))
+    return best
 
 
 def _runs(x):
@@ -120,7 +148,8 @@ def _runs(x):
     return [(int(a), int(b), int(x[a])) for a, b in zip(starts, stops)]
 
 
-def clean_turns(cls, strength, yaw, stage_ratio: float, min_turn_rad: float, gap_samples: int):
+def clean_turns(cls, strength, yaw, stage_ratio: float, min_turn_rad: float, gap_samples: int,
+                ends_turned=(0.0, 0.0)):
     """Per-sample classes of one track, made into turns that a road has.
 
     1. Straight gaps shorter than gap_samples between two runs of the same turn join the turn.
@@ -131,7 +160,10 @@ def clean_turns(cls, strength, yaw, stage_ratio: float, min_turn_rad: float, gap
        of weak states only (a sweeping bend) keeps all of them.
     3. Runs that turn the heading by less than min_turn_rad (a kink, a swerve, a noisy node)
        become straight: no single node's median angular speed may become "the nearest turn"
-       of every frame 15 m before it.
+       of every frame 15 m before it.  A run that touches the track's first or last sample may
+       be the rest of a turn the track does not hold (a pose gap or the recording's start or end
+       cut it): there the heading change is at least ends_turned[0] or [1], the largest turn any
+       track made through that end's reference node (turn_through), so the rest of a real turn is not relabelled straight.
     """
     cls = np.asarray(cls).copy()
     if len(cls) == 0:
@@ -149,6 +181,10 @@ def clean_turns(cls, strength, yaw, stage_ratio: float, min_turn_rad: float, gap
         cls[a:c0] = 0
         cls[c1:b] = 0
         turned = abs(yaw[min(c1, len(yaw) - 1)] - yaw[max(c0 - 1, 0)])
+        if a == 0:
+            turned = max(turned, ends_turned[0])
+        if b == len(cls):
+            turned = max(turned, ends_turned[1])
         if turned < min_turn_rad:
             cls[c0:c1] = 0
     return cls
