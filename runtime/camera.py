@@ -96,7 +96,10 @@ class Camera:
         v = self.K[1, 1] * yd + self.K[1, 2]
         uv = np.stack([u, v], axis=1)
         inside = (u >= 0) & (u < self.width) & (v >= 0) & (v < self.height)
-        return uv, front & inside
+        # past the radius where the distortion polynomial turns back, points far outside the
+        # field of view fold into the image (KITTI's D_02: 55-60 degrees off-axis lands inside)
+        in_model = xn * xn + yn * yn < self.max_undistorted_radius() ** 2
+        return uv, front & inside & in_model
 
     def project_world(self, pts_world: np.ndarray, base_p: np.ndarray, base_q: np.ndarray):
         """Project world points seen from the base pose (position (3,), quaternion xyzw (4,))."""
@@ -137,6 +140,15 @@ class Camera:
         v = self.K[1, 2] if v is None else v
         ray = self.pixel_rays_base(np.array([[u, v]]))[0]
         return float(np.degrees(np.arctan2(ray[1], ray[0])))
+
+    def max_undistorted_radius(self) -> float:
+        """The normalised radius up to which the radial distortion r(1 + k1 r^2 + k2 r^4 + k3 r^6)
+        still grows with r (inf without distortion): beyond it the model is not a camera."""
+        k1, k2, k3 = self.dist[0], self.dist[1], self.dist[4]
+        # d/dr of the distorted radius, as a polynomial in x = r^2: 1 + 3 k1 x + 5 k2 x^2 + 7 k3 x^3
+        roots = np.roots([7 * k3, 5 * k2, 3 * k1, 1.0]) if (k1 or k2 or k3) else []
+        xs = [r.real for r in roots if abs(r.imag) < 1e-12 and r.real > 0]
+        return float(np.sqrt(min(xs))) if xs else float("inf")
 
     def _distort(self, x, y):
         k1, k2, p1, p2, k3 = self.dist
