@@ -192,8 +192,13 @@ def read_camera(path) -> Camera:
     model = d.get("distortion_model", "plumb_bob")
     if model != "plumb_bob":
         raise DriveLogError(path, f"distortion_model '{model}' is not supported (plumb_bob only)")
-    dist = _numbers(d.get("distortion_coefficients", {}).get("data", [0] * 5), 5,
-                    "distortion_coefficients.data", path)
+    dc = d.get("distortion_coefficients", {"data": [0] * 5})
+    if isinstance(dc, dict):  # the ROS camera_info layout {rows, cols, data}
+        dc = dc.get("data", [0] * 5)
+    elif not isinstance(dc, list):
+        raise DriveLogError(path, "distortion_coefficients must be {data: [k1, k2, p1, p2, k3]} or a list of "
+                                  "5 numbers")
+    dist = _numbers(dc, 5, "distortion_coefficients.data", path)
     tr = _numbers(_get(d, "extrinsics.translation", path), 3, "extrinsics.translation", path)
     rpy = _numbers(_get(d, "extrinsics.rpy", path), 3, "extrinsics.rpy", path)
     if k[0] <= 0 or k[4] <= 0:
@@ -255,7 +260,7 @@ class DriveLog:
 
     @property
     def name(self) -> str:
-        return self.meta.get("name") or self.root.name
+        return str(self.meta.get("name") or self.root.name)
 
     def __len__(self):
         return len(self.frame_times)
@@ -292,9 +297,13 @@ def read_drive(root, check_images: bool = False) -> DriveLog:
         import cv2
 
         for rel, n in zip(rels, lines):
-            img = cv2.imread(str(root / rel), cv2.IMREAD_COLOR)
+            img = cv2.imread(str(root / rel), cv2.IMREAD_UNCHANGED)  # as stored: COLOR would convert
             if img is None:
                 raise DriveLogError(root / "images.txt", f"image '{rel}' does not decode", n)
+            if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
+                got = f"{img.shape[2] if img.ndim == 3 else 1} channel(s) of {img.dtype}"
+                raise DriveLogError(root / "images.txt", f"image '{rel}' has {got}; the format is 8-bit, "
+                                                         f"3 channels", n)
             if img.shape[1] != camera.width or img.shape[0] != camera.height:
                 raise DriveLogError(root / "images.txt",
                                     f"image '{rel}' is {img.shape[1]}x{img.shape[0]}, camera.yaml says "
@@ -306,6 +315,8 @@ def read_drive(root, check_images: bool = False) -> DriveLog:
             meta = yaml.safe_load((root / "meta.yaml").read_text()) or {}
         except yaml.YAMLError as e:
             raise DriveLogError(root / "meta.yaml", f"invalid YAML: {e}") from None
+        if not isinstance(meta, dict):  # the spec's "free-form description": a note, a list
+            meta = {"description": meta}
     return DriveLog(root, camera, poses, times, rels, truth, meta)
 
 

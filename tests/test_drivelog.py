@@ -51,6 +51,23 @@ def test_check_prints_summary(tmp_path):
     assert "5" in r.stdout and "d" in r.stdout
 
 
+def test_free_form_meta_and_a_bare_distortion_list_are_read(tmp_path):
+    """meta.yaml is the spec's "free-form description": a line of text is a description, not a
+    crash later in `drive.name`; a bare list of 5 numbers is the distortion hand-written yaml has."""
+    import yaml
+    root = make_drive(tmp_path / "d", truth=True)
+    (root / "meta.yaml").write_text("demo drive, sunny\n")
+    d = read_drive(root)
+    assert d.meta == {"description": "demo drive, sunny"} and d.name == "d"
+    (root / "meta.yaml").write_text("- a\n- b\n")
+    assert read_drive(root).name == "d"
+    cam = yaml.safe_load((root / "camera.yaml").read_text())
+    cam["distortion_coefficients"] = [0.1, 0.0, 0.0, 0.0, 0.0]
+    (root / "camera.yaml").write_text(yaml.safe_dump(cam))
+    assert read_drive(root).camera.dist.tolist() == [0.1, 0.0, 0.0, 0.0, 0.0]
+    assert check(root).returncode == 0
+
+
 def _corrupt_line(path, lineno, text):
     lines = path.read_text().splitlines()
     lines[lineno - 1] = text
@@ -71,6 +88,12 @@ CASES = {
     "image undecodable": (lambda r: (r / "images" / "000001.png").write_bytes(b"not a png"),
                           "images.txt:3: image 'images/000001.png' does not decode"),
     "image size": (lambda r: _resize_image(r / "images" / "000000.png"), "is 32x32, camera.yaml says 64x32"),
+    "image grey": (lambda r: _rewrite_image(r / "images" / "000001.png", np.zeros((32, 64), np.uint8)),
+                   "images.txt:3: image 'images/000001.png' has 1 channel(s) of uint8; the format is 8-bit, 3 channels"),
+    "image 16-bit": (lambda r: _rewrite_image(r / "images" / "000002.png", np.zeros((32, 64, 3), np.uint16)),
+                     "images.txt:4: image 'images/000002.png' has 3 channel(s) of uint16"),
+    "distortion null": (lambda r: _edit_yaml(r, "distortion_coefficients", "null"),
+                        "camera.yaml: distortion_coefficients must be {data: [k1, k2, p1, p2, k3]} or a list"),
     "yaml key missing": (lambda r: _edit_yaml(r, "image_width"), "camera.yaml: missing key 'image_width'"),
     "yaml malformed": (lambda r: (r / "camera.yaml").write_text("image_width: [1,\n"), "camera.yaml"),
     "yaml bad list": (lambda r: _edit_yaml(r, "extrinsics", {"translation": [1, 2], "rpy": [0, 0, 0]}),
@@ -99,13 +122,18 @@ def _resize_image(path):
     cv2.imwrite(str(path), np.zeros((32, 32, 3), np.uint8))
 
 
+def _rewrite_image(path, img):
+    import cv2
+    cv2.imwrite(str(path), img)
+
+
 def _edit_yaml(root, key, value=None):
     import yaml
     d = yaml.safe_load((root / "camera.yaml").read_text())
     if value is None:
         del d[key]
     else:
-        d[key] = value
+        d[key] = None if value == "null" else value
     (root / "camera.yaml").write_text(yaml.safe_dump(d))
 
 
