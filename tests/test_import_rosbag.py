@@ -342,6 +342,42 @@ def test_rectified_topic_uses_projection_matrix(tmp_path):
     assert np.allclose(rect.camera.K, np.array(p).reshape(3, 4)[:, :3]) and not rect.camera.dist.any()
 
 
+def test_a_frame_restamped_under_a_microsecond_later_is_dropped(tmp_path, monkeypatch, capsys):
+    """Two frames 200 ns apart across a microsecond boundary print as one microsecond: the second
+    is dropped as a repeat (docs/importers.md), not written as a duplicate timestamp."""
+    stamps, real = [], image_msg
+
+    def restamped(ns, bgr, encoding, frame="camera_optical_frame"):
+        stamps.append(ns)
+        if len(stamps) == 2:
+            ns = ns - ns % 1000 + 900  # ...0.0000009 s
+        if len(stamps) == 3:
+            ns = stamps[1] - stamps[1] % 1000 + 1100  # 200 ns after it, in the next microsecond
+        return real(ns, bgr, encoding, frame)
+    monkeypatch.setitem(globals(), "image_msg", restamped)
+    write_bag(tmp_path / "bag", n_frames=5)
+    log = import_rosbag(tmp_path / "bag", tmp_path / "drive", progress=False)
+    assert len(log) == 4 and np.all(np.diff(log.frame_times) > 0)
+
+
+@pytest.mark.parametrize("source", ["odometry", "tf"])
+def test_nan_poses_are_dropped_with_a_warning(tmp_path, monkeypatch, capsys, source):
+    """An EKF that is not yet initialised publishes NaN: those poses are dropped, and said so
+    with the topic, instead of a failure naming a temporary poses.txt that no longer exists."""
+    real = trajectory
+
+    def with_a_nan(t, speed, yaw_rate):
+        return ((float("nan"), 0.0, 0.0), 0.0) if abs(t - 0.2) < 1e-9 else real(t, speed, yaw_rate)
+    monkeypatch.setitem(globals(), "trajectory", with_a_nan)
+    written = write_bag(tmp_path / "bag", n_frames=5, odom=source == "odometry", tf_poses=source == "tf")
+    kw = {"tf_frames": "odom,base_link"} if source == "tf" else {}
+    log = import_rosbag(tmp_path / "bag", tmp_path / "drive", progress=False, **kw)
+    # tf: the lookup at the stamp before the NaN interpolates towards it, so that one goes too
+    lost = 1 if source == "odometry" else 2
+    assert len(log.poses) == len(written) - lost and np.isfinite(log.poses.p).all()
+    assert f"dropped {lost} poses with NaN or infinite values" in capsys.readouterr().err
+
+
 def test_bag_receive_times_when_stamps_are_zero(tmp_path):
     bag = tmp_path / "bag"
     write_bag(bag, zero_stamps=True)

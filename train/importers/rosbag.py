@@ -196,18 +196,30 @@ def poses_from_odometry(odom: list, topic: str):
     keep = increasing_mask(t)
     if not keep.all():
         note(f"warning: {topic}: dropped {int((~keep).sum())} poses with repeated or decreasing stamps")
-    p = np.array([r[1] for r in rows])[keep]
-    q = np.array([r[2] for r in rows])[keep]
+    t, p, q = drop_non_finite(t[keep], np.array([r[1] for r in rows])[keep], np.array([r[2] for r in rows])[keep],
+                              topic)
     norm = np.linalg.norm(q, axis=1)
     if np.any(np.abs(norm - 1) > 1e-2):
         raise ImporterError(f"{topic}: odometry orientation is not a unit quaternion (norm {norm.min():.3f})")
-    return t[keep], p, q / norm[:, None]
+    return t, p, q / norm[:, None]
+
+
+def drop_non_finite(t, p, q, source: str):
+    """Drop poses with a NaN or infinite value (an EKF that is not yet initialised publishes
+    them), saying how many and when; the labeller treats the hole as a pose gap."""
+    bad = ~(np.isfinite(p).all(axis=1) & np.isfinite(q).all(axis=1))
+    if bad.any():
+        note(f"warning: {source}: dropped {int(bad.sum())} poses with NaN or infinite values "
+             f"(the first at {t[bad][0] / 1e9:.3f} s)")
+    if bad.all():
+        raise ImporterError(f"{source}: every pose has NaN or infinite values")
+    return t[~bad], p[~bad], q[~bad]
 
 
 def poses_from_tf(tf: TfBuffer, world: str, base: str):
     t = tf.dynamic_times(world, base)
     p, r, valid = tf.lookup(world, base, t)
-    return t[valid], p[valid], matrix_to_quat(r[valid])
+    return drop_non_finite(t[valid], p[valid], matrix_to_quat(r[valid]), f"tf {world} -> {base}")
 
 
 # --- the import ---------------------------------------------------------------------------
@@ -280,7 +292,7 @@ def write_frames(reader, writer: DriveWriter, image_topic, compressed, clock, po
         if not pose_ns[0] <= t <= pose_ns[-1]:
             outside += 1
             continue
-        if frame_ns and t // 1000 <= frame_ns[-1] // 1000:
+        if frame_ns and t - frame_ns[-1] < 1000:  # common.increasing_mask's rule, not floored microseconds
             repeated += 1
             continue
         in_span += 1
