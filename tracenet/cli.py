@@ -43,8 +43,16 @@ def _available_commands():
                 raise  # a real missing dependency inside a command module: a bug
 
 
+class OneLineErrorParser(argparse.ArgumentParser):
+    """A usage mistake is one line too, like every other error (argparse prints the whole
+    usage block first); subparsers inherit the class."""
+
+    def error(self, message):
+        self.exit(2, f"error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = OneLineErrorParser(
         prog="tracenet",
         description="Road affordances from a robot's own drives: simulate, label, train, export, run.")
     parser.add_argument("--version", action="version", version=f"tracenet {__version__}")

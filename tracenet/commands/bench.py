@@ -1,5 +1,7 @@
 """tracenet bench: the runtime daemon, a simulated drive controller and a CAN bus between them,
 each its own process, on a drive log's frames at the camera rate (runtime/bench.py)."""
+from tracenet.commands import finite_float
+
 HELP = "bench the runtime daemon against a simulated drive controller over a loopback CAN bus"
 DESCRIPTION = ("Run `tracenet run` as its own process on a drive log at the camera rate, the simulated drive "
                "controller in another, and firmware_bridge's loopback CAN bridge (127.0.0.1) between them. Reports "
@@ -10,10 +12,10 @@ DESCRIPTION = ("Run `tracenet run` as its own process on a drive log at the came
 def add_arguments(p):
     p.add_argument("--model", help="ONNX model (default: a tiny test model, built with onnx from tests/)")
     p.add_argument("--drive", help="drive log to play (default: a generated one the tiny model can read)")
-    p.add_argument("--seconds", type=float, default=20.0, help="run time after READY=1 (default %(default)s)")
-    p.add_argument("--pull-at", type=float, default=None,
+    p.add_argument("--seconds", type=finite_float, default=20.0, help="run time after READY=1 (default %(default)s)")
+    p.add_argument("--pull-at", type=finite_float, default=None,
                    help="pull the camera this many seconds after READY (default: half-way; negative: never)")
-    p.add_argument("--pull-for", type=float, default=2.0, help="seconds the camera stays pulled (default 2)")
+    p.add_argument("--pull-for", type=finite_float, default=2.0, help="seconds the camera stays pulled (default 2)")
     p.add_argument("--threads", type=int, default=1, help="ONNX Runtime inference threads (default 1)")
     p.add_argument("--heavy", action="store_true",
                    help="tiny model with a realistic compute load (~0.5 GMAC per 628x314 frame)")

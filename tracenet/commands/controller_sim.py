@@ -1,4 +1,6 @@
 """tracenet controller-sim: a simulated drive controller on any python-can bus."""
+from tracenet.commands import finite_float
+
 HELP = "simulated drive controller: validate the runtime's CAN frames, fail-safe, send the navigator intent"
 DESCRIPTION = (
     "Listen to the runtime's frames on a CAN bus, validate them (length, E2E CRC, counter, timeouts), "
@@ -17,7 +19,7 @@ def add_arguments(p):
                    help="python-can config section / CAN_*_NAME environment suffix to read the bus from")
     p.add_argument("--intent", default="straight", choices=("straight", "left", "right", "stop"),
                    help="direction wanted at the next junction (default straight)")
-    p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds (default: run until Ctrl-C)")
+    p.add_argument("--duration", type=finite_float, metavar="S", help="stop after S seconds (default: run until Ctrl-C)")
     p.add_argument("--log", metavar="FILE", help="write every event (decisions, rejections, timeouts) as JSON lines")
     p.add_argument("--candump", metavar="FILE.log", help="record every frame (received and sent) as a candump .log")
     p.add_argument("--summary-json", metavar="FILE", help="write the final counts as JSON")

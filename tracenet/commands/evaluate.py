@@ -1,4 +1,6 @@
 """tracenet evaluate MODEL DRIVE... --out DIR: the paper's tables against truth.jsonl."""
+from tracenet.commands import finite_float
+
 HELP = "score a checkpoint or ONNX model on drives with truth (the paper's tables)"
 
 
@@ -7,7 +9,7 @@ def add_arguments(p):
     p.add_argument("drives", nargs="+", metavar="DRIVE", help="drive logs with truth.jsonl")
     p.add_argument("--out", default="runs/evaluate", help="output folder (default: %(default)s)")
     p.add_argument("--every", type=int, default=1, help="score every N-th frame")
-    p.add_argument("--threshold", type=float, default=None, help="existence threshold (default: the model's, 0.9)")
+    p.add_argument("--threshold", type=finite_float, default=None, help="existence threshold (default: the model's, 0.9)")
     p.add_argument("--threads", type=int, default=0)
     p.add_argument("--quiet", action="store_true")
 

@@ -1,4 +1,6 @@
 """tracenet export CHECKPOINT --out model.onnx: one verified, self-describing ONNX file (docs/export.md)."""
+from tracenet.commands import finite_float
+
 HELP = "export a checkpoint to one self-checked ONNX file for the robot (optionally int8)"
 DESCRIPTION = (
     "Export the inference graph (attention logit maps + distance maps) with dynamic height and width, "
@@ -29,7 +31,7 @@ def add_arguments(p):
                    help="also run the left-right mirror of each frame and average each class's max logit with its "
                         "mirror's (left and right swapped): about +1 point direction-level for twice the compute "
                         "(docs/export.md); default off")
-    p.add_argument("--max-drop", type=float, default=1.0,
+    p.add_argument("--max-drop", type=finite_float, default=1.0,
                    help="refuse int8 when direction-level accuracy drops more points than this (default: %(default)s)")
 
 

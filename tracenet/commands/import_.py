@@ -1,6 +1,8 @@
 """tracenet import {kitti,rosbag} ...: real recordings -> drive logs (docs/importers.md)."""
 import argparse
 
+from tracenet.commands import finite_float
+
 HELP = "import a KITTI raw drive or a ROS 2 bag as a drive log"
 DESCRIPTION = ("Import a real recording as a drive log: `tracenet import kitti RAW_DRIVE_DIR --out DRIVE` or "
                "`tracenet import rosbag BAG --out DRIVE ...`. The result is validated before it is moved to --out.")
@@ -24,7 +26,7 @@ def add_arguments(p):
     k.add_argument("--camera", type=int, default=2, choices=(2, 3), help="colour camera: 2 left (default), 3 right")
     k.add_argument("--calib-dir", metavar="DIR",
                    help="folder with calib_*.txt (default: the drive folder's parent, then the drive folder)")
-    k.add_argument("--imu-height", type=float, default=0.93, metavar="M",
+    k.add_argument("--imu-height", type=finite_float, default=0.93, metavar="M",
                    help="IMU height above the road; the base frame is this far below the IMU (default 0.93)")
     _common(k)
 

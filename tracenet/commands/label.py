@@ -4,6 +4,8 @@ Angular speed (or curvature) per drive, spatial synchronisation of all drives by
 heading, a sticky HDP-HMM segmentation of the synchronised statistic, states -> straight / left /
 right, and each frame labelled from its drive's future poses within --max-distance (docs/labels.md).
 """
+from tracenet.commands import finite_float
+
 HELP = "infer partial affordance labels from drives (sticky HDP-HMM segmentation)"
 DESCRIPTION = __doc__.split("\n\n", 1)[1].strip()
 
@@ -11,22 +13,22 @@ DESCRIPTION = __doc__.split("\n\n", 1)[1].strip()
 def add_arguments(p):
     p.add_argument("drives", nargs="+", metavar="DRIVE", help="drive log folders (several runs of the route)")
     p.add_argument("--out", required=True, metavar="DIR", help="output folder (labels-index.json, <name>/labels.jsonl, figures)")
-    p.add_argument("--max-distance", type=float, default=15.0, help="projection distance for labels, metres (default 15)")
+    p.add_argument("--max-distance", type=finite_float, default=15.0, help="projection distance for labels, metres (default 15)")
     p.add_argument("--feature", choices=("angular_speed", "curvature"), default="angular_speed",
                    help="segmentation feature: angular speed dtheta/dt or curvature dtheta/ds (default angular_speed)")
     p.add_argument("--states", type=int, default=10, metavar="L", help="HDP-HMM truncation level (default 10)")
     p.add_argument("--seed", type=int, default=0, help="sampler seed (default 0)")
     p.add_argument("--sweeps", type=int, default=200, help="Gibbs sweeps (default 200)")
     p.add_argument("--burn-in", type=int, default=None, help="sweeps before samples are kept (default: half)")
-    p.add_argument("--kappa", type=float, default=50.0, help="stickiness (default 50)")
-    p.add_argument("--alpha", type=float, default=1.0, help="transition concentration (default 1)")
-    p.add_argument("--gamma", type=float, default=1.0, help="top-level concentration (default 1)")
+    p.add_argument("--kappa", type=finite_float, default=50.0, help="stickiness (default 50)")
+    p.add_argument("--alpha", type=finite_float, default=1.0, help="transition concentration (default 1)")
+    p.add_argument("--gamma", type=finite_float, default=1.0, help="top-level concentration (default 1)")
     p.add_argument("--resample-concentrations", action="store_true",
                    help="resample alpha+kappa, rho and gamma under vague priors")
-    p.add_argument("--straight-below", type=float, default=None,
+    p.add_argument("--straight-below", type=finite_float, default=None,
                    help="states with |mean| below this are straight (default 0.05 rad/s, or 0.025 1/m for curvature)")
-    p.add_argument("--window", type=float, default=1.0, help="yaw differencing window, metres of travel (default 1)")
-    p.add_argument("--min-turn-deg", type=float, default=25.0,
+    p.add_argument("--window", type=finite_float, default=1.0, help="yaw differencing window, metres of travel (default 1)")
+    p.add_argument("--min-turn-deg", type=finite_float, default=25.0,
                    help="turning runs that change the heading by less are straight (default 25)")
     p.add_argument("--path", choices=("consensus", "own"), default="consensus",
                    help="project the drive's future path as driven (own) or moved across onto the drives' "
@@ -34,18 +36,18 @@ def add_arguments(p):
     p.add_argument("--no-cross-drive", action="store_true",
                    help="do not add the directions other drives took at the same place as extra labels "
                         "(train/labels/crossdrive.py)")
-    p.add_argument("--cross-drive-radius", type=float, default=1.5, metavar="M",
+    p.add_argument("--cross-drive-radius", type=finite_float, default=1.5, metavar="M",
                    help="same place for the cross-drive extras: frames within this many metres (default 1.5)")
     p.add_argument("--absent-on-turn", choices=("none", "opposite", "all"), default="none",  # crossdrive.ON_TURN
                    help="known negatives on a frame's own turn: the other turning direction (opposite) or "
                         "every other direction (all); default none (docs/labels.md)")
-    p.add_argument("--absent-straight-after-deg", type=float, default=0.0, metavar="DEG",
+    p.add_argument("--absent-straight-after-deg", type=finite_float, default=0.0, metavar="DEG",
                    help="with --absent-on-turn opposite: straight absent too once the heading has turned DEG "
                         "degrees since the frame's turn began (default 0: off)")
     p.add_argument("--absent-consensus", type=int, default=0, metavar="N",
                    help="known negatives where N drives (the frame's own included) passed and none took a "
                         "direction; assumes the drives cover every branch there (default 0: off)")
-    p.add_argument("--absent-beyond-horizon", type=float, default=0.0, metavar="M",
+    p.add_argument("--absent-beyond-horizon", type=finite_float, default=0.0, metavar="M",
                    help="known negatives while the drive's own next turn starts 3 to M metres past "
                         "--max-distance (the truth does not list it yet); default 0: off")
     p.add_argument("--absent-beyond-classes", choices=("turn", "turns"), default="turn",  # crossdrive.BEYOND_CLASSES

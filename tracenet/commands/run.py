@@ -1,4 +1,6 @@
 """tracenet run: the on-robot daemon (camera -> ONNX Runtime -> CAN), as systemd starts it."""
+from tracenet.commands import finite_float
+
 HELP = "run the on-robot daemon: camera frames in, CAN commands out"
 DESCRIPTION = ("Run the TraceNet runtime daemon with a TOML configuration (docs/runtime.md). "
                "Stops on SIGTERM/SIGINT (the last command sent is a stop), at the end of a file source, "
@@ -8,7 +10,7 @@ DESCRIPTION = ("Run the TraceNet runtime daemon with a TOML configuration (docs/
 def add_arguments(p):
     p.add_argument("--config", default="/etc/tracenet/runtime.toml", help="runtime.toml (default: %(default)s)")
     p.add_argument("--max-frames", type=int, default=None, help="stop after this many processed frames (tests)")
-    p.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
+    p.add_argument("--duration", type=finite_float, default=None, help="stop after this many seconds")
     p.add_argument("--stats", default=None, help="write the run's counters and latencies (JSON) here at exit")
     p.add_argument("--check", action="store_true",
                    help="only validate the configuration and load the model, then exit (0 = good)")

@@ -1,4 +1,6 @@
 """tracenet show DRIVE --out DIR: draw truth (and labels) on a drive's frames, PNGs and an MP4."""
+from tracenet.commands import finite_float
+
 HELP = "draw truth (and labels) on a drive's frames as PNGs and an MP4"
 DESCRIPTION = (
     "Draw a drive's ground truth on its frames (green straight, blue left, red right; squares at "
@@ -15,7 +17,7 @@ def add_arguments(p):
                    help="marker style for --labels (default label)")
     p.add_argument("--every", type=int, default=10, metavar="N", help="every Nth frame (default 10)")
     p.add_argument("--mp4", action="store_true", help="also write an MP4 of the drawn frames")
-    p.add_argument("--fps", type=float, default=10.0, help="MP4 frame rate (default 10)")
+    p.add_argument("--fps", type=finite_float, default=10.0, help="MP4 frame rate (default 10)")
 
 
 def read_labels(path, n_frames):

@@ -1,4 +1,6 @@
 """tracenet train LABELS --out DIR: TraceNet from partial labels (see train/trainer.py)."""
+from tracenet.commands import finite_float
+
 HELP = "train TraceNet on partial labels from `tracenet label`"
 DESCRIPTION = ("Train TraceNet on the partial labels written by `tracenet label`. Runs on CPU cores, or on several "
                "processes under torchrun (DistributedDataParallel). Writes last.pt (every epoch, atomically), "
@@ -9,7 +11,7 @@ def add_arguments(p):
     p.add_argument("labels", help="labels-index.json written by `tracenet label` (or its folder)")
     p.add_argument("--out", default="runs/train", help="output folder (default: %(default)s)")
     p.add_argument("--backbone", default="mobilenetv2", help="vgg16 | mobilenetv2 | efficientnet_lite0")
-    p.add_argument("--width", type=float, default=1.0, help="width multiplier of the light backbones")
+    p.add_argument("--width", type=finite_float, default=1.0, help="width multiplier of the light backbones")
     p.add_argument("--pretrained", default=None,
                    help="'imagenet' (weights shipped in an installed package) or a local state-dict file")
     p.add_argument("--trunk-blocks", type=int, default=0,
@@ -31,7 +33,7 @@ def add_arguments(p):
     p.add_argument("--steps", type=int, default=100, help="steps per epoch")
     p.add_argument("--batch", type=int, default=32,
                    help="views per step and process (0 with --full-frames N: whole frames only)")
-    p.add_argument("--lr", type=float, default=1e-3)
+    p.add_argument("--lr", type=finite_float, default=1e-3)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--views", default="SPN", help="view kinds for the ablations: any of S, P, N")
     p.add_argument("--branches", default="T+M+D", help="T, T+M or T+M+D")
@@ -42,7 +44,7 @@ def add_arguments(p):
                    help="turns | all: S / P views of these classes get a spatial softmax over the assigned "
                         "class's map, pulled to the labelled attention centre, so the decoder's argmax lands "
                         "there (default none: the paper's losses)")
-    p.add_argument("--centre-weight", type=float, default=1.0, metavar="W",
+    p.add_argument("--centre-weight", type=finite_float, default=1.0, metavar="W",
                    help="the centre loss's share against the others (after the magnitude balancing; default 1)")
     p.add_argument("--centre-head-only", action="store_true",
                    help="the centre loss trains the attention head only: its gradient stops at the backbone's "
@@ -51,12 +53,12 @@ def add_arguments(p):
                    help="upper bound for comparisons: fill the unknown classes from the drives' truth.jsonl "
                         "(whole frames of --full-frames: the frame's truth; with --batch 0, every frame of "
                         "the training drives, labelled or not: the fully supervised whole-frame upper bound)")
-    p.add_argument("--pu-prior", type=float, default=0.0,
+    p.add_argument("--pu-prior", type=finite_float, default=0.0,
                    help="> 0: treat unknown classes as positive-unlabelled with this prior (nnPU); 0: the paper's loss")
-    p.add_argument("--ml-pos-weight", type=float, default=1.0, metavar="W",
+    p.add_argument("--ml-pos-weight", type=finite_float, default=1.0, metavar="W",
                    help="weight of the multi-label positives against the negatives (default 1: the paper's "
                         "loss); > 1 restores recall at the 0.9 threshold when labels carry absent directions")
-    p.add_argument("--extra-anchor", type=float, default=0.0, metavar="P",
+    p.add_argument("--extra-anchor", type=finite_float, default=0.0, metavar="P",
                    help="probability that a frame with directions from other drives has its view cut around "
                         "one of them, as that drive's own frame would be (default 0: the frame's own direction)")
     p.add_argument("--full-frames", type=int, default=0, metavar="N",
@@ -66,17 +68,17 @@ def add_arguments(p):
                    help="whole frames of --full-frames come from every frame of the training drives, and "
                         "this exported net's full-image probabilities fill what the labels leave unknown "
                         "(train/teacher.py); the labels' own, other drives' and absent directions win")
-    p.add_argument("--teacher-band", type=float, nargs=2, default=(0.1, 0.9), metavar=("LO", "HI"),
+    p.add_argument("--teacher-band", type=finite_float, nargs=2, default=(0.1, 0.9), metavar=("LO", "HI"),
                    help="teacher probability <= LO: negative, >= HI: positive, between: unknown (default 0.1 0.9)")
     p.add_argument("--init", metavar="CHECKPOINT", default="",
                    help="start from this checkpoint's weights and model (fresh optimiser and schedule; "
                         "the model flags are then those of the checkpoint)")
-    p.add_argument("--straight-keep", type=float, default=1 / 6, help="fraction of straight frames kept")
+    p.add_argument("--straight-keep", type=finite_float, default=1 / 6, help="fraction of straight frames kept")
     p.add_argument("--no-balance", action="store_true", help="sample frames uniformly, not class-balanced")
     p.add_argument("--threads", type=int, default=0, help="torch threads (default: torch's choice)")
     p.add_argument("--freeze-blocks", type=int, default=0,
                    help="keep the first N backbone blocks fixed (pretrained features; cheaper steps)")
-    p.add_argument("--ema", type=float, default=0.0, metavar="DECAY",
+    p.add_argument("--ema", type=finite_float, default=0.0, metavar="DECAY",
                    help="ship a moving average of the weights with this decay per step, e.g. 0.99 "
                         "(train/ema.py; default 0: the last step's weights)")
     p.add_argument("--hold-out", action="append", default=[], metavar="DRIVE_NAME",
