@@ -32,9 +32,14 @@ def _sigmoid(x):
 
 
 def distance_column(u: float, layout: ModelLayout, n_cols: int) -> int:
-    """Column of the distance map for a standard view horizontally centred at pixel u."""
+    """Column of the distance map for a standard view horizontally centred at pixel u.
+
+    The view is kept inside the image, as the training sampler keeps it (a centre near the right
+    edge gives the view at width - window): the last column whose view fits, not the one past it
+    (at 628 px column 26's view would hang 12 px off the image; the sampler's is 4 px from 25's)."""
     d = layout.distance
-    return int(np.clip(np.round((u - d.window[1] / 2.0) / d.stride), 0, n_cols - 1))
+    last = min(n_cols - 1, int((layout.input.width - d.window[1]) // d.stride))
+    return int(np.clip(np.round((u - d.window[1] / 2.0) / d.stride), 0, max(last, 0)))
 
 
 def decode(attention: np.ndarray, distance: np.ndarray, layout: ModelLayout, threshold: float | None = None):

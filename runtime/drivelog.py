@@ -235,6 +235,10 @@ def read_truth(path, n_frames, images=None):
             raise DriveLogError(path, "each line needs an 'affordances' list", n)
         for i, a in enumerate(row["affordances"]):
             _truth_entry(path, n, a, i)
+        names = [a["direction"] for a in row["affordances"]]
+        twice = sorted({d for d in names if names.count(d) > 1})
+        if twice:  # which of two entries would scoring believe? (one per drivable direction)
+            raise DriveLogError(path, f"direction '{twice[0]}' is listed {names.count(twice[0])} times", n)
         if row.get("action") is not None and not isinstance(row["action"], str):
             raise DriveLogError(path, f"'action' must be a direction name, got {row['action']!r}", n)
         k = len(rows)

@@ -111,6 +111,10 @@ CASES = {
     "truth nan": (lambda r: _corrupt_line(r / "truth.jsonl", 2, '{"affordances": [{"direction": "left", '
                                                                  '"visible": true, "u": NaN, "v": 1, "distance_m": 2}]}'),
                   "truth.jsonl:2: affordances[0] (left): a visible entry needs a finite 'u', got nan"),
+    "truth twice": (lambda r: _corrupt_line(r / "truth.jsonl", 2, '{"affordances": [{"direction": "left", '
+                                                                  '"visible": false}, {"direction": "left", '
+                                                                  '"visible": true, "u": 1, "v": 1, "distance_m": 2}]}'),
+                    "truth.jsonl:2: direction 'left' is listed 2 times"),
     "truth order": (lambda r: _corrupt_line(r / "truth.jsonl", 4, '{"image": "images/000001.png", "affordances": []}'),
                     "truth.jsonl:4: 'image' is 'images/000001.png', but frame 3 of images.txt is 'images/000003.png'"),
     "too few fields": (lambda r: _corrupt_line(r / "poses.txt", 5, "0.5 1 2 3"), "poses.txt:5: expected 8 fields"),

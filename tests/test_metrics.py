@@ -86,3 +86,51 @@ def test_errors_are_binned_by_distance_to_where_the_truth_switches():
     assert t[0]["accuracy_from_here_on"] == pytest.approx(7 / 9) and t[1]["accuracy_from_here_on"] == pytest.approx(7 / 8)
     assert "| 0–1 | 1 | 0.0 | 1 | 0 |" in switch_table_markdown(s.table(), "t")
     assert "by_truth_switch" not in CompleteAffordanceScore(CLASSES, 16).table()   # no poses given: no table
+
+
+def test_grid_offsets_count_whole_cells_as_the_paper_does():
+    """The paper's offset is 'of predicted grid to the ground truth grid': a centre inside the
+    predicted cell is 0, one just past its edge is 1 (as pixels / stride they would be 0.09 and 0.53)."""
+    from train.metrics import grid_offset
+
+    # a cell centre at 327.5 (stride 16, offset 7.5) covers 319.5 .. 335.5
+    assert grid_offset(327.5, 326.0, 16) == 0 and grid_offset(327.5, 335.4, 16) == 0
+    assert grid_offset(327.5, 335.6, 16) == 1 and grid_offset(327.5, 319.4, 16) == 1
+    assert grid_offset(327.5, 300.0, 16) == 2
+    s = CompleteAffordanceScore(CLASSES, stride=16)
+    row = {"action": "left", "affordances": [
+        {"direction": "straight", "visible": True, "u": 326.0, "v": 120.0, "distance_m": 15},
+        {"direction": "left", "visible": True, "u": 100.0, "v": 190.0, "distance_m": 8}]}
+    s.add(row, pred([True, True, False], u=(327.5, 135.5, 0), v=(119.5, 183.5, 0), d=(15, 6, 0)))
+    t = s.table()
+    assert t["classes"]["straight"]["u"] == 0 and t["classes"]["straight"]["v"] == 0
+    assert t["classes"]["left"]["u"] == 2 and t["classes"]["left"]["v"] == 0   # 35.5 px: two cells
+    assert t["u_px"] == pytest.approx((1.5 + 35.5) / 16 / 2)
+    # the paper's test-data definition: the demonstrated action only
+    assert t["demonstrated"] == {"u": 2.0, "v": 0.0, "distance_l1_m": 2.0, "n": 1}
+
+
+def test_a_frame_with_nothing_scored_is_not_an_image():
+    s = CompleteAffordanceScore(CLASSES, stride=16)
+    s.add({"affordances": [{"direction": "straight", "visible": True, "u": 1, "v": 1, "distance_m": 15}]},
+          pred([False, False, False]))  # straight missed: a wrong image
+    hidden = [{"direction": c, "visible": False} for c in CLASSES]
+    s.add({"affordances": hidden}, pred([True, True, True]))  # every entry invisible: nothing to score
+    t = s.table()
+    assert t["frames"] == 1 and t["image_accuracy"] == 0.0
+
+
+def test_standard_view_multilabel_confusion_is_the_papers_table_2():
+    s = StandardViewScore(CLASSES, stride=16)
+    entry = {"u": 112, "v": 100, "distance_m": 5.0}
+    top = np.array([0.0, 1.0, 0.0])
+    s.add(1, top, pred([True, True, False]), entry)     # a left view calling straight and left
+    s.add(1, top, pred([False, True, False]), entry)    # a left view calling left
+    s.add(2, top, pred([False, True, True]), entry)     # a right view calling left and right
+    t = s.table()
+    assert t["multilabel_confusion"] == [[0, 0, 0], [1, 2, 0], [0, 1, 1]]
+    left = t["classes"]["left"]
+    assert left["ml_recall_row"] == [0.5, 1.0, 0.0]               # of the 2 left views
+    assert left["ml_precision_col"] == [0.0, 2 / 3, 1 / 3]        # of the 3 views calling left
+    from train.metrics import standard_table_markdown
+    assert "| left | 50.0 / 100.0 | 100.0 / 66.7 | 0.0 / 0.0 |" in standard_table_markdown(t, "t")

@@ -225,9 +225,12 @@ def test_distance_cell_is_the_view_at_its_window(backbone):
     lay = net.layout((314, 628))
     for j in range(net.output_hw((314, 628))[1][1]):
         u = 16 * j + 112
-        assert distance_column(u, lay, 27) == j
-        if u + 112 <= 628:  # the last column's view sticks out 12 px: the sampler clamps it at 404
+        if u + 112 <= 628:
+            assert distance_column(u, lay, 27) == j
             assert standard_view((314, 628), PartialLabel(0, u, 200.0, 5.0)) == (16 * j, 90)
+        else:  # the last column's view sticks out 12 px: the sampler clamps the view at 404, nearest column 25
+            assert standard_view((314, 628), PartialLabel(0, u, 200.0, 5.0)) == (404, 90)
+            assert distance_column(u, lay, 27) == 25 == round(404 / 16)
 
 
 def test_layout_round_trips_and_decodes_at_the_cell_centre():

@@ -1,9 +1,10 @@
 """`tracenet evaluate`: the paper's tables on drive logs with truth.jsonl.
 
-Complete affordances (Tables 6 / 7) come from full-image inference through the one shared
-decoder (runtime/decode.py), exactly what the robot runs.  The model is a checkpoint (torch)
-or an exported ONNX file (ONNX Runtime via runtime.inference.ModelSession); both give
-(attention logits, distance maps) for a BGR frame and a ModelLayout.
+Complete affordances (the paper's Tables 5 and 6, YQ21 and YQ-South) come from full-image
+inference through the one shared decoder (runtime/decode.py), exactly what the robot runs.
+The model is a checkpoint (torch) or an exported ONNX file (ONNX Runtime via
+runtime.inference.ModelSession); both give (attention logits, distance maps) for a BGR frame and
+a ModelLayout.
 
 Drives are grouped by their meta.yaml `route`: "demo" drives are the familiar route, "test"
 the unfamiliar one; the generalisation gap (familiar - unfamiliar) is reported beside the tables.
@@ -22,7 +23,7 @@ from train.metrics import (CompleteAffordanceScore, StandardViewScore, complete_
                            demonstration_table_markdown, standard_table_markdown, switch_table_markdown,
                            truth_sets, truth_switch_distance)
 
-# The paper's numbers, for the side-by-side columns (Tables 6, 7 and 1).
+# The paper's numbers, for the side-by-side columns (its Tables 5, 6 and 1: YQ21, YQ-South, YQ-South-Part).
 PAPER = {
     "familiar": {"direction": 88.2, "image": 74.3, "u": 1.53, "v": 0.52, "distance": 0.79},
     "unfamiliar": {"direction": 80.9, "image": 66.2, "u": 1.25, "v": 0.37, "distance": 3.28},

@@ -1,11 +1,16 @@
 """The paper's evaluation tables, computed from decoded predictions and truth.jsonl rows.
 
-Complete affordances (Tables 6, 7): for each frame and each class, the truth says whether the
-direction is drivable (visible entries only: no camera could show an invisible one, so a class
-whose only truth entry is invisible is left out of scoring for that frame) and the prediction
-says whether it exists.  Direction-level accuracy counts (frame, class) pairs; image-level
-accuracy counts frames whose every scored class is right.  Attention offsets (in grid cells of
-the attention stride) and distance L1 are taken on correctly predicted positive classes.
+Complete affordances (the paper's Tables 5 and 6, YQ21 and YQ-South): for each frame and each
+class, the truth says whether the direction is drivable (visible entries only: no camera could
+show an invisible one, so a class whose only truth entry is invisible is left out of scoring for
+that frame) and the prediction says whether it exists.  Direction-level accuracy counts (frame, class) pairs; image-level
+accuracy counts frames whose every scored class is right (a frame with no scored class is not
+counted).  Attention offsets and distance L1 are taken on correctly predicted positive classes;
+the offsets are the paper's "offset of predicted grid to the ground truth grid": whole cells
+between the predicted cell and the cell holding the truth's centre (`grid_offset`; a centre in
+the right cell is 0).  Also given: the same offsets as pixels / stride (`u_px`, `v_px`: earlier
+stops reported these, about 0.25 cell more for every hit in the right row or column), and u / v
+/ distance on the demonstrated action only, the paper's definition for its test data.
 
 Standard view (Tables 1, 2): one 224 view per frame centred on the demonstrated action's
 attention centre; top-1 confusion against the action, multi-label p / r / acc against the
@@ -14,6 +19,13 @@ view's single class.
 from __future__ import annotations
 
 import numpy as np
+
+
+def grid_offset(pred_px: float, truth_px: float, stride: int) -> int:
+    """Whole cells from the predicted cell to the cell holding truth_px, along one axis.
+    pred_px is the predicted cell's centre (runtime.decode gives exactly that), so the truth's
+    cell is the one whose centre is nearest: a cell covers its centre +- stride / 2."""
+    return int(abs(np.floor((truth_px - pred_px) / stride + 0.5)))
 
 
 def truth_sets(row: dict, classes):
@@ -35,8 +47,9 @@ SWITCH_BINS_M = (1.0, 2.0, 3.0, 5.0)  # edges of the "distance to where truth sw
 
 
 def truth_switch_distance(travel_m, rows, classes) -> np.ndarray:
-    """(F, K) metres of travel from each frame to the nearest place where the truth's listing of
-    that class (a visible entry or not) changes; inf for a class that never changes.
+    """(F, K) metres of travel from each frame to the nearest place where that class switches
+    between a scored positive (a visible truth entry) and not; inf for a class that never does.
+    (An invisible entry is not scored, so for this table it is the same as no entry.)
 
     travel_m (F,): cumulative distance along the drive at every frame; rows: every frame's truth.
     The truth's cut-offs (a turn listed once its arc starts within 15 m, unlisted once the node is
@@ -68,6 +81,8 @@ class CompleteAffordanceScore:
         k = len(self.classes)
         self.tp, self.fp, self.fn, self.tn = (np.zeros(k, int) for _ in range(4))
         self.du, self.dv, self.dd = ([[] for _ in range(k)] for _ in range(3))
+        self.du_px, self.dv_px = [], []
+        self.demo_uvd = []  # (u, v, distance) error on the frame's demonstrated action
         self.frames = self.frames_right = 0
         # (class, demonstrated?) -> [tp, fp, fn, tn]: "demonstrated" = the class is the frame's
         # truth action (what a trajectory can label); the rest is what the net must infer.
@@ -89,21 +104,29 @@ class CompleteAffordanceScore:
             if pos[c] and pred[c]:
                 self.tp[c] += 1
                 t, p = entry[c], predictions[c]
-                self.du[c].append(abs(p.u - t["u"]) / self.stride)
-                self.dv[c].append(abs(p.v - t["v"]) / self.stride)
+                self.du[c].append(grid_offset(p.u, t["u"], self.stride))
+                self.dv[c].append(grid_offset(p.v, t["v"], self.stride))
                 self.dd[c].append(abs(p.distance_m - t["distance_m"]))
+                self.du_px.append(abs(p.u - t["u"]) / self.stride)
+                self.dv_px.append(abs(p.v - t["v"]) / self.stride)
+                if self.classes[c] == action:
+                    self.demo_uvd.append((self.du[c][-1], self.dv[c][-1], self.dd[c][-1]))
             elif pos[c]:
                 self.fn[c] += 1
             elif pred[c]:
                 self.fp[c] += 1
             else:
                 self.tn[c] += 1
-        self.frames += 1
-        self.frames_right += int(np.all(pred[scored] == pos[scored]))
+        if scored.any():  # a frame whose every entry is invisible says nothing about the image
+            self.frames += 1
+            self.frames_right += int(np.all(pred[scored] == pos[scored]))
 
     def table(self) -> dict:
         def ratio(a, b):
             return float(a) / float(b) if b else float("nan")
+
+        def mean(xs):
+            return float(np.mean(xs)) if len(xs) else float("nan")
 
         rows = {}
         for c, name in enumerate(self.classes):
@@ -129,9 +152,13 @@ class CompleteAffordanceScore:
             "direction_accuracy": ratio(right, total),
             "image_accuracy": ratio(self.frames_right, self.frames),
             "turning_recall": ratio(turn_tp, turn_pos),
-            "u": float(np.mean(all_u)) if all_u else float("nan"),
-            "v": float(np.mean(all_v)) if all_v else float("nan"),
-            "distance_l1_m": float(np.mean(all_d)) if all_d else float("nan"),
+            "u": mean(all_u),
+            "v": mean(all_v),
+            "distance_l1_m": mean(all_d),
+            "u_px": mean(self.du_px),
+            "v_px": mean(self.dv_px),
+            "demonstrated": {"u": mean([x[0] for x in self.demo_uvd]), "v": mean([x[1] for x in self.demo_uvd]),
+                             "distance_l1_m": mean([x[2] for x in self.demo_uvd]), "n": len(self.demo_uvd)},
             "frames": self.frames,
             "by_demonstration": self._split_table(ratio),
             **({"by_truth_switch": self._switch_table(ratio)} if self.by_switch.any() else {}),
@@ -184,13 +211,17 @@ def switch_table_markdown(t: dict, title: str) -> str:
 
 
 def complete_table_markdown(t: dict, title: str, paper: dict | None = None) -> str:
-    """Markdown like the paper's Tables 6 / 7 (percentages, grid offsets, metres)."""
+    """Markdown like the paper's Tables 5 / 6 (percentages, grid offsets, metres)."""
     lines = [f"**{title}**", "", "| | p % | r % | acc % | u | v | distance m |", "|---|---|---|---|---|---|---|"]
     for name, r in t["classes"].items():
         lines.append(f"| {name} | {100 * r['precision']:.1f} | {100 * r['recall']:.1f} | {100 * r['accuracy']:.1f} "
                      f"| {r['u']:.2f} | {r['v']:.2f} | {r['distance_l1_m']:.2f} |")
     lines.append(f"| **accuracy** (direction / image) | | | {100 * t['direction_accuracy']:.1f} / "
                  f"{100 * t['image_accuracy']:.1f} | {t['u']:.2f} | {t['v']:.2f} | {t['distance_l1_m']:.2f} |")
+    if t.get("demonstrated", {}).get("n"):
+        d = t["demonstrated"]
+        lines.append(f"| demonstrated action only ({d['n']} hits; the paper's definition for test data) | | | | "
+                     f"{d['u']:.2f} | {d['v']:.2f} | {d['distance_l1_m']:.2f} |")
     if paper:
         lines.append(f"| paper | | | {paper['direction']:.1f} / {paper['image']:.1f} | {paper['u']:.2f} | "
                      f"{paper['v']:.2f} | {paper['distance']:.2f} |")
@@ -205,6 +236,7 @@ class StandardViewScore:
         k = len(self.classes)
         self.confusion = np.zeros((k, k), int)
         self.ml = np.zeros((k, 4), int)  # tp fp fn tn per class
+        self.ml_confusion = np.zeros((k, k), int)  # [view's class, class predicted present]: paper Table 2
         self.du, self.dv, self.dd = [], [], []
         self.ml_right = self.n = 0
 
@@ -217,10 +249,11 @@ class StandardViewScore:
         pos[truth_class] = True
         for c in range(len(self.classes)):
             self.ml[c, 0 if pos[c] and pred[c] else 1 if pred[c] else 2 if pos[c] else 3] += 1
+        self.ml_confusion[truth_class] += pred
         if pred[truth_class]:
             p = predictions[truth_class]
-            self.du.append(abs(p.u - truth_entry["u"]) / self.stride)
-            self.dv.append(abs(p.v - truth_entry["v"]) / self.stride)
+            self.du.append(grid_offset(p.u, truth_entry["u"], self.stride))
+            self.dv.append(grid_offset(p.v, truth_entry["v"], self.stride))
             self.dd.append(abs(p.distance_m - truth_entry["distance_m"]))
         self.ml_right += int(np.all(pred == pos))
         self.n += 1
@@ -235,9 +268,17 @@ class StandardViewScore:
                           "recall": tp / (tp + fn) if tp + fn else float("nan"),
                           "accuracy": (tp + tn) / max(self.ml[c].sum(), 1)}
         mean = (lambda xs: float(np.mean(xs)) if xs else float("nan"))
+        m = self.ml_confusion.astype(float)
+        views_of = np.maximum(self.confusion.sum(axis=1, keepdims=True), 1)   # views per truth class
+        for c, name in enumerate(self.classes):
+            # paper Table 2: of the views of class c, the share that called each class present
+            # (recall matrix); of the views that called class c present, the share of each truth class
+            rows[name]["ml_recall_row"] = [float(x) for x in (m / views_of)[c]]
+            rows[name]["ml_precision_col"] = [float(x) for x in m[:, c] / max(m[:, c].sum(), 1)]
         return {"classes": rows, "top1_accuracy": float(np.trace(self.confusion) / max(self.n, 1)),
                 "multilabel_accuracy": self.ml_right / max(self.n, 1), "u": mean(self.du), "v": mean(self.dv),
-                "distance_l1_m": mean(self.dd), "confusion": self.confusion.tolist(), "views": self.n}
+                "distance_l1_m": mean(self.dd), "confusion": self.confusion.tolist(),
+                "multilabel_confusion": self.ml_confusion.tolist(), "views": self.n}
 
 
 def standard_table_markdown(t: dict, title: str) -> str:
@@ -249,4 +290,15 @@ def standard_table_markdown(t: dict, title: str) -> str:
         lines.append(f"| {name} | {cells} | {100 * r['precision']:.1f} | {100 * r['recall']:.1f} | {100 * r['accuracy']:.1f} |")
     lines.append(f"| **accuracy** | top-1 {100 * t['top1_accuracy']:.1f} | multi-label {100 * t['multilabel_accuracy']:.1f} "
                  f"| u {t['u']:.2f} | v {t['v']:.2f} | distance {t['distance_l1_m']:.2f} m |")
+    if "ml_recall_row" in next(iter(t["classes"].values())):
+        # the paper's Table 2: multi-label calls by the view's class (recall) and by the call (precision)
+        heads = " | ".join(f"{n} called" for n in names)
+        lines += ["", "Multi-label confusion (paper Table 2): recall % (share of the truth class's views that call each "
+                  "class present) / precision % (share of the views calling that class that are of the truth class)", "",
+                  f"| truth | {heads} |", "|---" * (len(names) + 1) + "|"]
+        for name, r in t["classes"].items():
+            cells = " | ".join(f"{100 * a:.1f} / {100 * b:.1f}" for a, b in
+                               zip(r["ml_recall_row"], [t["classes"][n]["ml_precision_col"][names.index(name)]
+                                                        for n in names]))
+            lines.append(f"| {name} | {cells} |")
     return "\n".join(lines) + "\n"
