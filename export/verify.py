@@ -173,9 +173,11 @@ def _crop_compare(sess, layout, model, hw, margin, atol, seed):
         counts.append(ci.shape[2] * ci.shape[3])
         if ci.size:
             diff = ci - fi
-            if name == "attention" and (model.context is not None or model.mirror_average):
-                # the per-image context term (heads.ContextHead) and the mirror average's shift
-                # are one constant per class and input: the maps must agree up to it
+            if name == "attention" and (model.context is not None or model.mirror_average
+                                        or model.centre is not None):
+                # the per-image context term (heads.ContextHead), the mirror average's shift and
+                # the centre head's (centre_fuse) are one constant per class and input: the maps
+                # must agree up to it
                 diff = diff - diff.mean(axis=(2, 3), keepdims=True)
             d = float(np.abs(diff).max())
             worst = max(worst, d)

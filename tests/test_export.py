@@ -165,6 +165,23 @@ def test_global_context_exports_and_matches_torch_at_every_size(tmp_path):
         assert np.abs(sess.run(img)[0] - torch_attention(net, img)).max() <= 1e-4
 
 
+def test_the_centre_head_exports_as_the_decoder_reads_it(tmp_path):
+    """--centre-head: the file still has the two outputs; its attention maps take their max from
+    the existence maps and their argmax from the centre maps, match torch at every size, and pass
+    the sliding-window check up to the per-class shift."""
+    net, sess, report = export_with_term(tmp_path, "centre", lambda n: n.centre.net[-1].weight, 0.5,
+                                         centre_head=True)
+    assert report["fp32"]["sliding_window"]["frames"] and sess.layout.provenance["centre_head"] is True
+    for h, w in SIZES:
+        img = verify.probe_frame((h, w), seed=h + w)
+        att = sess.run(img)[0]
+        assert np.abs(att - torch_attention(net, img)).max() <= 1e-4
+        with torch.no_grad():
+            out = net(to_tensor([img], net.cfg.mean, net.cfg.std))
+        assert np.allclose(att.max(axis=(2, 3)), out["attention"].amax(dim=(2, 3)).numpy(), atol=1e-4)
+        assert (att[0].reshape(3, -1).argmax(1) == out["centre"][0].flatten(1).argmax(1).numpy()).all()
+
+
 def test_row_position_exports_and_matches_torch_at_every_size(tmp_path):
     """--row-position: each cell's height above the bottom is computed in the graph from the
     size the robot feeds (a Range over the rows, not the tracing size's constants): ONNX Runtime

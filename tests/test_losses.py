@@ -274,3 +274,26 @@ def test_balancer_scale_applies_after_the_balancing():
     assert LossBalancer(("a",), scale={"a": 3.0}).weights() == {"a": 3.0}   # before any loss is seen
     with pytest.raises(ValueError, match="centre_weight"):
         TraceNetLoss(centre_cells=(16, 8.0, 8.0), centre_weight=0.0)
+
+
+def test_a_centre_head_loss_stays_out_of_the_balancing():
+    """centre_apart (the model's own centre head): the other losses get the weights they would
+    without the centre loss; balanced in with them, its magnitude would move all of theirs."""
+    torch.manual_seed(0)
+    net = build_model(TraceNetConfig(backbone="mobilenetv2", width_mult=0.5, centre_head=True)).train()
+    rng = np.random.default_rng(0)
+    views = sample_views((314, 628), PartialLabel(2, 450.0, 160.0, 0.0), rng) + \
+        sample_views((314, 628), PartialLabel(0, 300.0, 120.0, 12.0), rng)
+    targets = targets_to_torch(stack_targets(views))
+    n = len(views)
+    targets["centre_xy"], targets["centre_cls"] = torch.full((n, 2), 112.0), torch.tensor([2] * (n // 2) + [0] * (n - n // 2))
+    out = net(torch.randn(n, 3, 224, 224))
+    cells = (16, 7.5, 7.5)
+    _, _, plain_w = TraceNetLoss()(out, targets)
+    total, parts, apart_w = TraceNetLoss(centre_cells=cells, centre_weight=0.5, centre_apart=True)(out, targets)
+    _, _, balanced_w = TraceNetLoss(centre_cells=cells)(out, targets)
+    assert parts["centre"] > 0 and apart_w["centre"] == 0.5
+    assert {k: apart_w[k] for k in plain_w} == pytest.approx(plain_w)
+    assert {k: balanced_w[k] for k in plain_w} != pytest.approx(plain_w)   # what centre_apart avoids
+    total.backward()
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in net.centre.parameters())

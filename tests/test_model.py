@@ -414,3 +414,34 @@ def test_head_only_maps_train_the_attention_head_and_not_the_backbone():
     assert grads["attention_head"]["backbone"] == 0.0 and grads["attention_head"]["attention"] > 0
     assert grads["attention"]["backbone"] > 0 and grads["attention"]["attention"] > 0
     assert "attention_head" not in net(x)
+
+
+def test_the_centre_head_says_where_and_the_attention_maps_say_whether():
+    """cfg.centre_head: the decoded maps take each class's max from the attention maps (the
+    class logit is the paper's) and their argmax from the centre maps; the centre loss on the
+    centre maps reaches the centre head only, neither the backbone nor the attention head; infer
+    gives what the decoder gets."""
+    from train.losses import centre_loss
+
+    torch.manual_seed(0)
+    net = build_model(TraceNetConfig(backbone="mobilenetv2", width_mult=0.25, centre_head=True))
+    torch.nn.init.normal_(net.centre.net[-1].weight, 0.0, 0.5)   # a centre map unlike the attention map
+    x = torch.randn(2, 3, 224, 224)
+    out = net(x)
+    att, cen, dec = out["attention"], out["centre"], out["decoded"]
+    torch.testing.assert_close(dec.amax(dim=(2, 3)), att.amax(dim=(2, 3)))
+    assert torch.equal(dec.flatten(2).argmax(2), cen.flatten(2).argmax(2))
+    assert not torch.equal(dec.flatten(2).argmax(2), att.flatten(2).argmax(2))  # the two maps differ
+    net.zero_grad(set_to_none=True)
+    centre_loss(out["centre"], torch.tensor([[40.0, 180.0], [150.0, 60.0]]), torch.tensor([0, 2]),
+                (16, 8.0, 8.0), sigma_px=8.0).backward()
+    grad = {part: sum(float(p.grad.abs().sum()) for p in getattr(net, part).parameters() if p.grad is not None)
+            for part in ("backbone", "attention", "centre")}
+    assert grad["backbone"] == 0.0 and grad["attention"] == 0.0 and grad["centre"] > 0
+    net.eval()
+    with torch.no_grad():
+        full = torch.randn(1, 3, 314, 628)
+        att_out, _ = net.infer(full)
+        again = net(full)
+    torch.testing.assert_close(att_out, again["decoded"])
+    assert net.layout((314, 628)).provenance["centre_head"] is True

@@ -200,6 +200,12 @@ def test_centre_loss_trains_and_is_recorded(tmp_path):
     assert read_payload(head)["extra"]["train_config"]["centre_head_only"] is True
     c = weights(head)
     assert any(not torch.equal(b[k], c[k]) for k in b if k.startswith("attention."))
+    # --centre-head: the centre loss trains the centre maps; recorded in the model's config
+    own = train(cfg(tmp_path, "own", epochs=1, centre_loss="all", model={**TINY, "centre_head": True}), progress=False)
+    assert read_payload(own)["model_args"]["centre_head"] is True
+    assert "centre" not in read_payload(own)["extra"]["balancer"]["names"]   # kept out of the balancing
+    d = weights(own)
+    assert any(k.startswith("centre.") for k in d) and not any(k.startswith("centre.") for k in a)
 
 
 def test_whole_frames_train_beside_the_views_and_are_recorded(tmp_path, monkeypatch):
@@ -260,6 +266,7 @@ def test_cli_rejects_a_non_positive_pos_weight(tmp_path):
                                                      ("--centre-loss", "left", "--centre-loss 'left': use none, turns, all"),
                                                      ("--centre-weight", "0", "--centre-weight must be positive"),
                                                      ("--centre-head-only", "", "--centre-head-only needs --centre-loss"),
+                                                     ("--centre-head", "", "--centre-head needs --centre-loss"),
                                                      ("--epochs", "0", "--epochs must be >= 1, got 0"),
                                                      ("--steps", "-1", "--steps must be >= 1, got -1"),
                                                      ("--lr", "0", "--lr must be positive, got 0.0")])

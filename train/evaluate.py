@@ -57,7 +57,8 @@ class TorchPredictor:
 
         with self.torch.no_grad():
             out = self.model(to_tensor([image_bgr], self.cfg.mean, self.cfg.std))
-        return (out["attention"][0].numpy(), out["distance"][0].numpy(), out["top1"][0].numpy(),
+        att = out.get("decoded", out["attention"])   # what the exported file outputs (centre head)
+        return (att[0].numpy(), out["distance"][0].numpy(), out["top1"][0].numpy(),
                 self.layout(tuple(image_bgr.shape[:2])))
 
 

@@ -183,10 +183,13 @@ class TraceNetLoss:
 
     def __init__(self, branches=("ml", "distance", "top1"), momentum: float = 0.99, pu_prior: float = 0.0,
                  pos_weight: float = 1.0, centre_cells=None, centre_sigma_px: float = 8.0,
-                 centre_weight: float = 1.0):
+                 centre_weight: float = 1.0, centre_apart: bool = False):
         """centre_cells: None, or (stride, x offset, y offset) of a view's attention cells to add
         `centre_loss` as its own balanced loss "centre" (the targets then carry centre_xy and
-        centre_cls), its balanced weight times centre_weight."""
+        centre_cls), its balanced weight times centre_weight.  centre_apart (the model's
+        centre head): the centre loss trains parameters no other loss does, so it stays out of
+        the balancing, weight centre_weight: in the balancer's mean it would scale every other
+        loss's weight (w_i = mean_j m_j / m_i), a different learning rate for the rest."""
         if not 0.0 <= pu_prior < 1.0:
             raise ValueError(f"pu_prior {pu_prior}: must lie in [0, 1)")
         if not pos_weight > 0:
@@ -199,7 +202,9 @@ class TraceNetLoss:
             self.branches = self.branches + ("centre",)
         if not centre_weight > 0:
             raise ValueError(f"centre_weight {centre_weight}: must be positive")
-        self.balancer = LossBalancer(self.branches, momentum, scale={"centre": float(centre_weight)})
+        self.centre_apart, self.centre_weight = bool(centre_apart) and "centre" in self.branches, float(centre_weight)
+        balanced = tuple(b for b in self.branches if not (self.centre_apart and b == "centre"))
+        self.balancer = LossBalancer(balanced, momentum, scale={"centre": float(centre_weight)})
 
     def __call__(self, outputs: dict, targets: dict, full=None):
         """outputs: TraceNet.forward on views; targets: tensors ml / dist / dist_mask (N, K),
@@ -221,7 +226,8 @@ class TraceNetLoss:
                 if pu is not None:
                     parts["ml"] = parts["ml"] + pu
         if "centre" in self.branches and "centre_cls" in targets:
-            maps = outputs.get("attention_head", outputs["attention"])   # head-only: no gradient to the backbone
+            # the centre head's own maps; head-only: the attention head's, no gradient to the backbone
+            maps = outputs.get("centre", outputs.get("attention_head", outputs["attention"]))
             parts["centre"] = centre_loss(maps, targets["centre_xy"], targets["centre_cls"],
                                           self.centre_cells, self.centre_sigma_px)
         if "distance" in self.branches:
@@ -229,10 +235,13 @@ class TraceNetLoss:
         if "top1" in self.branches:
             parts["top1"] = top1_loss(outputs["top1"], targets["top1"])
         total, w = self.balancer.combine(parts)
+        if self.centre_apart and parts.get("centre") is not None:
+            w = {**w, "centre": self.centre_weight}
+            total = w["centre"] * parts["centre"] if total is None else total + w["centre"] * parts["centre"]
         # Touch every head output with weight 0 so each parameter gets a (zero) gradient in
         # every step: DistributedDataParallel needs that when a batch lacks a supervision
         # kind or an ablation leaves a branch out (no find_unused_parameters needed).
-        idle = [outputs[o] for n, o in (("ml", "ml"), ("distance", "distance"), ("top1", "top1"))
+        idle = [outputs[o] for n, o in (("ml", "ml"), ("distance", "distance"), ("top1", "top1"), ("centre", "centre"))
                 if parts.get(n) is None and o in outputs]
         if idle:
             zero = sum(t.sum() for t in idle) * 0.0

@@ -337,7 +337,8 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path
     loss_fn = TraceNetLoss(("ml",) if frames_only else cfg.branch_names(), pu_prior=cfg.pu_prior,
                            pos_weight=cfg.ml_pos_weight,
                            centre_cells=(att.stride, att.offset, att.row_offset) if centre_classes(cfg.centre_loss) else None,
-                           centre_sigma_px=att.stride / 2, centre_weight=cfg.centre_weight)
+                           centre_sigma_px=att.stride / 2, centre_weight=cfg.centre_weight,
+                           centre_apart=mcfg.centre_head)
     # Before the optimiser exists, so its state lives where the weights do.
     # channels_last: oneDNN's depthwise convolutions are ~1.6x faster than NCHW on CPU,
     # forward and backward (measured on this machine; docs/benchmarks.md).

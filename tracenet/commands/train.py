@@ -49,6 +49,10 @@ def add_arguments(p):
     p.add_argument("--centre-head-only", action="store_true",
                    help="the centre loss trains the attention head only: its gradient stops at the backbone's "
                         "features, which the other losses alone shape")
+    p.add_argument("--centre-head", action="store_true",
+                   help="with --centre-loss: a second set of maps, on detached features, learns where the "
+                        "centre is; the existence maps keep the paper's losses alone, and the exported maps "
+                        "take their max from those and their argmax from these (docs/model.md)")
     p.add_argument("--oracle-truth", action="store_true",
                    help="upper bound for comparisons: fill the unknown classes from the drives' truth.jsonl "
                         "(whole frames of --full-frames: the frame's truth; with --batch 0, every frame of "
@@ -116,6 +120,9 @@ def run(args) -> int:
         raise ValueError(f"--centre-weight must be positive, got {args.centre_weight}")
     if args.centre_head_only and args.centre_loss == "none":
         raise ValueError("--centre-head-only needs --centre-loss turns or all")
+    if args.centre_head and (args.centre_loss == "none" or args.centre_head_only):
+        raise ValueError("--centre-head needs --centre-loss turns or all (its only loss), and not "
+                         "--centre-head-only (which puts that loss on the attention head)")
     if not 0.0 <= args.extra_anchor <= 1.0:
         raise ValueError(f"--extra-anchor must be in [0, 1], got {args.extra_anchor}")
     zone_h, zone_w = TraceNetConfig.safe_zone_hw
@@ -137,7 +144,7 @@ def run(args) -> int:
     model = {"backbone": args.backbone, "width_mult": args.width, "pretrained": pretrained,
              "trunk_blocks": args.trunk_blocks, "photometric_norm": args.photometric_norm,
              "global_context": args.global_context, "view_size": args.view_size,
-             "row_position": args.row_position}
+             "row_position": args.row_position, "centre_head": args.centre_head}
     cfg = TrainConfig(labels=str(labels), out=args.out, epochs=args.epochs, steps_per_epoch=args.steps,
                       batch_size=args.batch, lr=args.lr, seed=args.seed, straight_keep=args.straight_keep,
                       class_balanced=not args.no_balance, views=args.views, branches=args.branches,

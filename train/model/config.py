@@ -41,6 +41,7 @@ class TraceNetConfig:
     photometric_norm: str = "none"     # per-frame normalisation before the backbone (model/photometric.py)
     global_context: bool = False       # attention maps + a per-image bias from the mean of all cells (heads.ContextHead)
     row_position: bool = False         # attention head also sees each cell's height above the frame's bottom (heads.AttentionHead)
+    centre_head: bool = False          # a second set of K maps, on detached features, that only says where (model/tracenet.py)
 
     def __post_init__(self):
         for name in ("classes", "safe_zone_hw", "mean", "std"):  # JSON/YAML give lists

@@ -23,6 +23,15 @@ Shapes for a view (N, 3, 224, 224) and a full frame (1, 3, 314, 628), K = 3:
                                                          top-left pixel is (16j, 16i - pad)
     top1       (N, K)                (1, K)              training only
 
+Centre head (cfg.centre_head, off by default): a second attention head, on detached features,
+trained only by the centre loss (train/losses.centre_loss).  The paper's map must peak both where
+its class is most evident (its max is the class's logit) and at the attention centre (its argmax
+is the decoder's centre); pulled to the centre it loses the first (docs/benchmarks.md, ninth and
+tenth stops).  Here the two jobs get two maps, and what the net outputs for the decoder is the
+centre map shifted by a constant per class so that its max is the existence map's max
+(`centre_fuse`): the class logit is the paper's, the argmax (and so the distance column) the centre
+map's, and the output layout, the decoder and the robot are unchanged.
+
 Mirror averaging (`mirror_average`, inference only: `tracenet export --mirror-average`): the
 padded input and its left-right mirror run as one batch of 2N; each class's attention map of
 the image is shifted by a constant so that its max becomes the mean of the two max logits, the
@@ -55,6 +64,11 @@ def mirror_fuse(att, swap):
     return own + 0.5 * (mirrored.amax(dim=(2, 3), keepdim=True) - own_max)
 
 
+def centre_fuse(att, centre):
+    """att, centre (N, K, h, w) -> the centre maps, each shifted so its max is att's max."""
+    return centre + (att.amax(dim=(2, 3), keepdim=True) - centre.amax(dim=(2, 3), keepdim=True))
+
+
 class TraceNet(nn.Module):
     mirror_average = False  # inference only (module docstring); the exporter sets it on its copy
 
@@ -76,6 +90,7 @@ class TraceNet(nn.Module):
                                      cfg.max_distance_m / 2.0)
         self.top1 = Top1Head(c, k, cfg.top1_hidden)
         self.context = ContextHead(c, k) if cfg.global_context else None
+        self.centre = AttentionHead(c, k, cfg.att_hidden, cfg.row_position) if cfg.centre_head else None
 
     def _check_input(self, x):
         h, w = x.shape[-2:]
@@ -100,7 +115,9 @@ class TraceNet(nn.Module):
         down to its frame's (a view cut above the bottom; for cfg.row_position);
         head_only_maps: also return the maps recomputed on detached features ("attention_head"),
         for a loss that may train the attention head but not the backbone
-        -> dict(attention, ml, distance, top1[, attention_head])."""
+        -> dict(attention, ml, distance, top1[, attention_head][, centre, decoded]): with
+        cfg.centre_head, "centre" are the centre maps (on detached features) and "decoded" what
+        infer outputs for the decoder (centre_fuse)."""
         f = self.backbone(self._prepare(x, stats))  # (N, C, (H+pad)/16, ceil(W/16))
         att = self.attention_maps(f, lift)      # (N, K, h, w)
         out = {"attention": att,
@@ -109,6 +126,9 @@ class TraceNet(nn.Module):
                "top1": self.top1(f)}            # (N, K)
         if head_only_maps:
             out["attention_head"] = self.attention_maps(f.detach(), lift)   # (N, K, h, w), same values
+        if self.centre is not None:
+            out["centre"] = self.centre(f.detach(), self.cell_rows(f, lift))  # (N, K, h, w)
+            out["decoded"] = centre_fuse(att, out["centre"])                   # (N, K, h, w)
         return out
 
     def infer(self, x, stats=None):
@@ -124,6 +144,8 @@ class TraceNet(nn.Module):
         att, dist = self.attention_maps(f), self.distance(f)
         if self.mirror_average:
             att, dist = mirror_fuse(att, list(mirror_classes(self.cfg.classes))), dist[:n]
+        if self.centre is not None:   # where from the centre maps (the image's own, not the mirror's)
+            att = centre_fuse(att, self.centre(f[:n], self.cell_rows(f[:n])))
         return att, dist
 
     def cell_rows(self, f, lift=None):
@@ -155,7 +177,7 @@ class TraceNet(nn.Module):
         prov = {"backbone": cfg.backbone, "width_mult": cfg.width_mult,
                 "pretrained": self.backbone.pretrained, "view_size": cfg.view_size,
                 "global_context": cfg.global_context, "row_position": cfg.row_position,
-                "mirror_average": bool(self.mirror_average)}
+                "centre_head": cfg.centre_head, "mirror_average": bool(self.mirror_average)}
         prov.update(provenance or {})
         return ModelLayout(
             classes=tuple(cfg.classes),
