@@ -42,6 +42,8 @@ def test_standard_view_confusion():
     assert t["confusion"][1] == [1, 1, 0]
     assert t["top1_accuracy"] == 0.5 and t["multilabel_accuracy"] == 0.5
     assert t["u"] == pytest.approx(1.0) and t["distance_l1_m"] == pytest.approx(1.0)
+    assert t["classes"]["left"]["u"] == 1 and t["classes"]["left"]["distance_l1_m"] == pytest.approx(1.0)
+    assert np.isnan(t["classes"]["right"]["u"])   # no right view: Table 1's per-class columns
 
 
 def test_demonstrated_and_inferred_classes_are_scored_apart():

@@ -238,6 +238,7 @@ class StandardViewScore:
         self.ml = np.zeros((k, 4), int)  # tp fp fn tn per class
         self.ml_confusion = np.zeros((k, k), int)  # [view's class, class predicted present]: paper Table 2
         self.du, self.dv, self.dd = [], [], []
+        self.hit_class = []  # the view's class, per entry of du / dv / dd (Table 1's per-class columns)
         self.ml_right = self.n = 0
 
     def add(self, truth_class: int, top1_logits, predictions, truth_entry) -> None:
@@ -255,6 +256,7 @@ class StandardViewScore:
             self.du.append(grid_offset(p.u, truth_entry["u"], self.stride))
             self.dv.append(grid_offset(p.v, truth_entry["v"], self.stride))
             self.dd.append(abs(p.distance_m - truth_entry["distance_m"]))
+            self.hit_class.append(truth_class)
         self.ml_right += int(np.all(pred == pos))
         self.n += 1
 
@@ -275,6 +277,9 @@ class StandardViewScore:
             # (recall matrix); of the views that called class c present, the share of each truth class
             rows[name]["ml_recall_row"] = [float(x) for x in (m / views_of)[c]]
             rows[name]["ml_precision_col"] = [float(x) for x in m[:, c] / max(m[:, c].sum(), 1)]
+            mine = [i for i, k in enumerate(self.hit_class) if k == c]
+            rows[name].update(u=mean([self.du[i] for i in mine]), v=mean([self.dv[i] for i in mine]),
+                              distance_l1_m=mean([self.dd[i] for i in mine]))
         return {"classes": rows, "top1_accuracy": float(np.trace(self.confusion) / max(self.n, 1)),
                 "multilabel_accuracy": self.ml_right / max(self.n, 1), "u": mean(self.du), "v": mean(self.dv),
                 "distance_l1_m": mean(self.dd), "confusion": self.confusion.tolist(),
@@ -284,10 +289,13 @@ class StandardViewScore:
 def standard_table_markdown(t: dict, title: str) -> str:
     names = list(t["classes"])
     head = " | ".join(f"top-1 {n[0]}" for n in names)
-    lines = [f"**{title}**", "", f"| truth | {head} | p % | r % | acc % |", "|---" * (len(names) + 4) + "|"]
+    lines = [f"**{title}**", "", f"| truth | {head} | p % | r % | acc % | u | v | distance m |",
+             "|---" * (len(names) + 7) + "|"]
     for name, r in t["classes"].items():
         cells = " | ".join(f"{100 * x:.1f}" for x in r["top1_row"])
-        lines.append(f"| {name} | {cells} | {100 * r['precision']:.1f} | {100 * r['recall']:.1f} | {100 * r['accuracy']:.1f} |")
+        lines.append(f"| {name} | {cells} | {100 * r['precision']:.1f} | {100 * r['recall']:.1f} | {100 * r['accuracy']:.1f} "
+                     f"| {r.get('u', float('nan')):.2f} | {r.get('v', float('nan')):.2f} "
+                     f"| {r.get('distance_l1_m', float('nan')):.2f} |")
     lines.append(f"| **accuracy** | top-1 {100 * t['top1_accuracy']:.1f} | multi-label {100 * t['multilabel_accuracy']:.1f} "
                  f"| u {t['u']:.2f} | v {t['v']:.2f} | distance {t['distance_l1_m']:.2f} m |")
     if "ml_recall_row" in next(iter(t["classes"].values())):
