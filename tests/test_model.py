@@ -438,6 +438,12 @@ def test_the_centre_head_says_where_and_the_attention_maps_say_whether():
     grad = {part: sum(float(p.grad.abs().sum()) for p in getattr(net, part).parameters() if p.grad is not None)
             for part in ("backbone", "attention", "centre")}
     assert grad["backbone"] == 0.0 and grad["attention"] == 0.0 and grad["centre"] > 0
+    # --centre-head-grad: the same loss reaches the backbone, still not the attention head
+    net.zero_grad(set_to_none=True)
+    centre_loss(net(x, centre_detached=False)["centre"], torch.tensor([[40.0, 180.0], [150.0, 60.0]]),
+                torch.tensor([0, 2]), (16, 8.0, 8.0), sigma_px=8.0).backward()
+    assert sum(float(p.grad.abs().sum()) for p in net.backbone.parameters() if p.grad is not None) > 0
+    assert all(p.grad is None or float(p.grad.abs().sum()) == 0 for p in net.attention.parameters())
     net.eval()
     with torch.no_grad():
         full = torch.randn(1, 3, 314, 628)

@@ -267,6 +267,7 @@ def test_cli_rejects_a_non_positive_pos_weight(tmp_path):
                                                      ("--centre-weight", "0", "--centre-weight must be positive"),
                                                      ("--centre-head-only", "", "--centre-head-only needs --centre-loss"),
                                                      ("--centre-head", "", "--centre-head needs --centre-loss"),
+                                                     ("--centre-head-grad", "", "--centre-head-grad needs --centre-head"),
                                                      ("--epochs", "0", "--epochs must be >= 1, got 0"),
                                                      ("--steps", "-1", "--steps must be >= 1, got -1"),
                                                      ("--lr", "0", "--lr must be positive, got 0.0")])

@@ -56,6 +56,7 @@ class TrainConfig:
                                      # class's map peaks at the labelled centre (losses.centre_loss)
     centre_weight: float = 1.0       # ... its balanced weight times this
     centre_head_only: bool = False   # ... and it trains the attention head only, not the backbone
+    centre_head_grad: bool = False   # with the model's centre head: its loss trains the backbone too
     oracle: bool = False             # upper bound only: unknown ml entries filled from truth.jsonl
     teacher: str = ""                # whole frames: this exported net fills what the labels leave unknown (train/teacher.py)
     teacher_band: tuple = (0.1, 0.9) # ... its probability <= lo -> -1, >= hi -> +1, between unknown
@@ -415,7 +416,8 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path
                 xf = xf.to(device).contiguous(memory_format=torch.channels_last)
                 with batchnorm_frozen(model):
                     full = (ddp(xf)["ml"], yf.to(device))
-            outputs = ddp(x, stats, lift, head_only_maps=cfg.centre_head_only and bool(centre_classes(cfg.centre_loss)))
+            outputs = ddp(x, stats, lift, head_only_maps=cfg.centre_head_only and bool(centre_classes(cfg.centre_loss)),
+                          centre_detached=not cfg.centre_head_grad)
             total, parts, _ = loss_fn(outputs, targets, full)
             _step(opt, total, average, model, parts, sums, counts)
         mean = {k: sums[k] / counts[k] for k in sums}

@@ -53,6 +53,9 @@ def add_arguments(p):
                    help="with --centre-loss: a second set of maps, on detached features, learns where the "
                         "centre is; the existence maps keep the paper's losses alone, and the exported maps "
                         "take their max from those and their argmax from these (docs/model.md)")
+    p.add_argument("--centre-head-grad", action="store_true",
+                   help="with --centre-head: its loss trains the backbone too (default: the centre head "
+                        "reads detached features, so the existence training is the plain one)")
     p.add_argument("--oracle-truth", action="store_true",
                    help="upper bound for comparisons: fill the unknown classes from the drives' truth.jsonl "
                         "(whole frames of --full-frames: the frame's truth; with --batch 0, every frame of "
@@ -123,6 +126,8 @@ def run(args) -> int:
     if args.centre_head and (args.centre_loss == "none" or args.centre_head_only):
         raise ValueError("--centre-head needs --centre-loss turns or all (its only loss), and not "
                          "--centre-head-only (which puts that loss on the attention head)")
+    if args.centre_head_grad and not args.centre_head:
+        raise ValueError("--centre-head-grad needs --centre-head")
     if not 0.0 <= args.extra_anchor <= 1.0:
         raise ValueError(f"--extra-anchor must be in [0, 1], got {args.extra_anchor}")
     zone_h, zone_w = TraceNetConfig.safe_zone_hw
@@ -153,7 +158,8 @@ def run(args) -> int:
                       ml_pos_weight=args.ml_pos_weight, full_frames=args.full_frames,
                       extra_anchor=args.extra_anchor,
                       zone_negatives=args.zone_negatives, centre_loss=args.centre_loss,
-                      centre_weight=args.centre_weight, centre_head_only=args.centre_head_only, ema_decay=args.ema,
+                      centre_weight=args.centre_weight, centre_head_only=args.centre_head_only,
+                      centre_head_grad=args.centre_head_grad, ema_decay=args.ema,
                       oracle=args.oracle_truth, model=model, teacher=args.teacher,
                       teacher_band=tuple(args.teacher_band), init=args.init)
     cfg.branch_names()

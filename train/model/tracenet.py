@@ -109,7 +109,7 @@ class TraceNet(nn.Module):
         pad = self.pad_top(x.shape[-2])  # a constant for a fixed-size export
         return F.pad(x, (0, 0, pad, 0)) if pad else x  # (N, 3, H + pad, W)
 
-    def forward(self, x, stats=None, lift=None, head_only_maps: bool = False) -> dict:
+    def forward(self, x, stats=None, lift=None, head_only_maps: bool = False, centre_detached: bool = True) -> dict:
         """x: (N, 3, H, W) normalised float; stats: None or (N, 2, 3) frame statistics
         (photometric.frame_statistics); lift: None or (N,) pixels from each input's bottom edge
         down to its frame's (a view cut above the bottom; for cfg.row_position);
@@ -117,7 +117,8 @@ class TraceNet(nn.Module):
         for a loss that may train the attention head but not the backbone
         -> dict(attention, ml, distance, top1[, attention_head][, centre, decoded]): with
         cfg.centre_head, "centre" are the centre maps (on detached features) and "decoded" what
-        infer outputs for the decoder (centre_fuse)."""
+        infer outputs for the decoder (centre_fuse); centre_detached=False lets the centre loss
+        reach the backbone through them (--centre-head-grad)."""
         f = self.backbone(self._prepare(x, stats))  # (N, C, (H+pad)/16, ceil(W/16))
         att = self.attention_maps(f, lift)      # (N, K, h, w)
         out = {"attention": att,
@@ -127,7 +128,7 @@ class TraceNet(nn.Module):
         if head_only_maps:
             out["attention_head"] = self.attention_maps(f.detach(), lift)   # (N, K, h, w), same values
         if self.centre is not None:
-            out["centre"] = self.centre(f.detach(), self.cell_rows(f, lift))  # (N, K, h, w)
+            out["centre"] = self.centre(f.detach() if centre_detached else f, self.cell_rows(f, lift))  # (N, K, h, w)
             out["decoded"] = centre_fuse(att, out["centre"])                   # (N, K, h, w)
         return out
 
