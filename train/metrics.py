@@ -3,18 +3,19 @@
 Complete affordances (the paper's Tables 5 and 6, YQ21 and YQ-South): for each frame and each
 class, the truth says whether the direction is drivable (visible entries only: no camera could
 show an invisible one, so a class whose only truth entry is invisible is left out of scoring for
-that frame) and the prediction says whether it exists.  Direction-level accuracy counts (frame, class) pairs; image-level
-accuracy counts frames whose every scored class is right (a frame with no scored class is not
-counted).  Attention offsets and distance L1 are taken on correctly predicted positive classes;
-the offsets are the paper's "offset of predicted grid to the ground truth grid": whole cells
-between the predicted cell and the cell holding the truth's centre (`grid_offset`; a centre in
-the right cell is 0).  Also given: the same offsets as pixels / stride (`u_px`, `v_px`: earlier
-stops reported these, about 0.25 cell more for every hit in the right row or column), and u / v
-/ distance on the demonstrated action only, the paper's definition for its test data.
+that frame) and the prediction says whether it exists.  Direction-level accuracy counts (frame,
+class) pairs; image-level accuracy counts frames whose every scored class is right (a frame with
+no scored class is not counted).  Attention offsets and distance L1 are taken on correctly
+predicted positive classes; the offsets are the paper's "offset of predicted grid to the ground
+truth grid": whole cells between the predicted cell and the cell holding the truth's centre
+(`grid_offset`; a centre in the right cell is 0).  Also given: the same offsets as pixels /
+stride (`u_px`, `v_px`: earlier stops reported these, up to 0.5 cell more, 0.25 on average, for
+a hit in the right row or column), and u / v / distance on the demonstrated action only, the
+paper's definition for its test data.
 
 Standard view (Tables 1, 2): one 224 view per frame centred on the demonstrated action's
 attention centre; top-1 confusion against the action, multi-label p / r / acc against the
-view's single class.
+view's single class, u / v / distance per class, and the multi-label confusion (Table 2).
 """
 from __future__ import annotations
 

@@ -106,8 +106,9 @@ def track_labels(tracks, seg: Segmentation, params: "LabelParams"):
         state = seg.node_state[nodes]
         strength = np.abs(np.array([mean_of[int(k)] for k in state])) if len(state) else np.zeros(0)
         # a piece cut by a pose gap or by the recording's start or end may hold only part of a
-        # turn: at its ends the turn is measured on the reference, which holds every drive's part
-        ends = (turn_through(seg, tracks, nodes[0]), turn_through(seg, tracks, nodes[-1])) if len(nodes) else (0, 0)
+        # turn: at its ends the turn is measured on every track through the same reference node
+        ends = (turn_through(seg, tracks, nodes[0]), turn_through(seg, tracks, nodes[-1])) if len(nodes) \
+            else (0.0, 0.0)
         cls = clean_turns(seg.node_class[nodes], strength, tr.yaw, params.stage_ratio,
                           np.radians(params.min_turn_deg), max(1, int(round(1.5 / params.features.ds))),
                           ends_turned=ends)
@@ -163,7 +164,8 @@ def clean_turns(cls, strength, yaw, stage_ratio: float, min_turn_rad: float, gap
        of every frame 15 m before it.  A run that touches the track's first or last sample may
        be the rest of a turn the track does not hold (a pose gap or the recording's start or end
        cut it): there the heading change is at least ends_turned[0] or [1], the largest turn any
-       track made through that end's reference node (turn_through), so the rest of a real turn is not relabelled straight.
+       track made through that end's reference node (turn_through), so the rest of a real turn
+       is not relabelled straight.
     """
     cls = np.asarray(cls).copy()
     if len(cls) == 0:
