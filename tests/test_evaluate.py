@@ -68,3 +68,16 @@ def test_evaluate_refuses_frames_of_another_size_than_the_onnx_input(tmp_path):
     assert r.returncode == 1 and len(r.stderr.strip().splitlines()) == 1, r.stderr
     assert r.stderr.startswith(f"error: {d}: 1256x628 frames, and ") and "takes 628x314" in r.stderr
     assert "--input-size 628x1256" in r.stderr
+
+
+def test_pictures_are_spread_over_the_frames_scored(tmp_path):
+    """With --every N the pictures are chosen among the scored frames (choosing among all frames
+    and keeping the scored ones gave 2 of a possible 4 here)."""
+    from train.evaluate import evaluate
+
+    model = save_model(tmp_path / "m.onnx")
+    root = write_painted_drive(tmp_path / "d", FRAMES * 2 + FRAMES[:2])   # 10 frames, scored: 0 3 6 9
+    with open(root / "meta.yaml", "a") as f:
+        f.write("route: demo\n")
+    evaluate(model, [root], tmp_path / "ev", every=3, pictures=5, progress=False)
+    assert len(list((tmp_path / "ev").glob("familiar-*.png"))) == 4

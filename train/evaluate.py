@@ -150,7 +150,8 @@ def evaluate(model_path, drive_paths, out_dir, every: int = 1, threshold: float 
             complete.add(row, preds, switch[id(drive)][i])
             if standard is not None:
                 _standard_view(predictor, img, row, standard, threshold)
-            if len(shown) < pictures and i % max(1, len(drive) // pictures) == 0:
+            # evenly spaced among the frames scored (with --every N, not among all of them)
+            if len(shown) < pictures and (i // every) % max(1, -(-len(drive) // every) // pictures) == 0:
                 shown.append((drive, i, img, row, preds, att))
         t = complete.table()
         results[group] = {"complete": t, "drives": [str(d.root) for d in drives]}
