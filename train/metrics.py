@@ -22,6 +22,10 @@ from __future__ import annotations
 import numpy as np
 
 
+def _mean(xs) -> float:
+    return float(np.mean(xs)) if len(xs) else float("nan")
+
+
 def grid_offset(pred_px: float, truth_px: float, stride: int) -> int:
     """Whole cells from the predicted cell to the cell holding truth_px, along one axis.
     pred_px is the predicted cell's centre (runtime.decode gives exactly that), so the truth's
@@ -126,9 +130,6 @@ class CompleteAffordanceScore:
         def ratio(a, b):
             return float(a) / float(b) if b else float("nan")
 
-        def mean(xs):
-            return float(np.mean(xs)) if len(xs) else float("nan")
-
         rows = {}
         for c, name in enumerate(self.classes):
             n = self.tp[c] + self.fp[c] + self.fn[c] + self.tn[c]
@@ -136,9 +137,9 @@ class CompleteAffordanceScore:
                 "precision": ratio(self.tp[c], self.tp[c] + self.fp[c]),
                 "recall": ratio(self.tp[c], self.tp[c] + self.fn[c]),
                 "accuracy": ratio(self.tp[c] + self.tn[c], n),
-                "u": float(np.mean(self.du[c])) if self.du[c] else float("nan"),
-                "v": float(np.mean(self.dv[c])) if self.dv[c] else float("nan"),
-                "distance_l1_m": float(np.mean(self.dd[c])) if self.dd[c] else float("nan"),
+                "u": _mean(self.du[c]),
+                "v": _mean(self.dv[c]),
+                "distance_l1_m": _mean(self.dd[c]),
                 "positives": int(self.tp[c] + self.fn[c]),
             }
         right = int((self.tp + self.tn).sum())
@@ -153,13 +154,13 @@ class CompleteAffordanceScore:
             "direction_accuracy": ratio(right, total),
             "image_accuracy": ratio(self.frames_right, self.frames),
             "turning_recall": ratio(turn_tp, turn_pos),
-            "u": mean(all_u),
-            "v": mean(all_v),
-            "distance_l1_m": mean(all_d),
-            "u_px": mean(self.du_px),
-            "v_px": mean(self.dv_px),
-            "demonstrated": {"u": mean([x[0] for x in self.demo_uvd]), "v": mean([x[1] for x in self.demo_uvd]),
-                             "distance_l1_m": mean([x[2] for x in self.demo_uvd]), "n": len(self.demo_uvd)},
+            "u": _mean(all_u),
+            "v": _mean(all_v),
+            "distance_l1_m": _mean(all_d),
+            "u_px": _mean(self.du_px),
+            "v_px": _mean(self.dv_px),
+            "demonstrated": {"u": _mean([x[0] for x in self.demo_uvd]), "v": _mean([x[1] for x in self.demo_uvd]),
+                             "distance_l1_m": _mean([x[2] for x in self.demo_uvd]), "n": len(self.demo_uvd)},
             "frames": self.frames,
             "by_demonstration": self._split_table(ratio),
             **({"by_truth_switch": self._switch_table(ratio)} if self.by_switch.any() else {}),
@@ -270,7 +271,6 @@ class StandardViewScore:
                           "precision": tp / (tp + fp) if tp + fp else float("nan"),
                           "recall": tp / (tp + fn) if tp + fn else float("nan"),
                           "accuracy": (tp + tn) / max(self.ml[c].sum(), 1)}
-        mean = (lambda xs: float(np.mean(xs)) if xs else float("nan"))
         m = self.ml_confusion.astype(float)
         views_of = np.maximum(self.confusion.sum(axis=1, keepdims=True), 1)   # views per truth class
         for c, name in enumerate(self.classes):
@@ -279,11 +279,11 @@ class StandardViewScore:
             rows[name]["ml_recall_row"] = [float(x) for x in (m / views_of)[c]]
             rows[name]["ml_precision_col"] = [float(x) for x in m[:, c] / max(m[:, c].sum(), 1)]
             mine = [i for i, k in enumerate(self.hit_class) if k == c]
-            rows[name].update(u=mean([self.du[i] for i in mine]), v=mean([self.dv[i] for i in mine]),
-                              distance_l1_m=mean([self.dd[i] for i in mine]))
+            rows[name].update(u=_mean([self.du[i] for i in mine]), v=_mean([self.dv[i] for i in mine]),
+                              distance_l1_m=_mean([self.dd[i] for i in mine]))
         return {"classes": rows, "top1_accuracy": float(np.trace(self.confusion) / max(self.n, 1)),
-                "multilabel_accuracy": self.ml_right / max(self.n, 1), "u": mean(self.du), "v": mean(self.dv),
-                "distance_l1_m": mean(self.dd), "confusion": self.confusion.tolist(),
+                "multilabel_accuracy": self.ml_right / max(self.n, 1), "u": _mean(self.du), "v": _mean(self.dv),
+                "distance_l1_m": _mean(self.dd), "confusion": self.confusion.tolist(),
                 "multilabel_confusion": self.ml_confusion.tolist(), "views": self.n}
 
 
@@ -295,19 +295,16 @@ def standard_table_markdown(t: dict, title: str) -> str:
     for name, r in t["classes"].items():
         cells = " | ".join(f"{100 * x:.1f}" for x in r["top1_row"])
         lines.append(f"| {name} | {cells} | {100 * r['precision']:.1f} | {100 * r['recall']:.1f} | {100 * r['accuracy']:.1f} "
-                     f"| {r.get('u', float('nan')):.2f} | {r.get('v', float('nan')):.2f} "
-                     f"| {r.get('distance_l1_m', float('nan')):.2f} |")
+                     f"| {r['u']:.2f} | {r['v']:.2f} | {r['distance_l1_m']:.2f} |")
     lines.append(f"| **accuracy** | top-1 {100 * t['top1_accuracy']:.1f} | multi-label {100 * t['multilabel_accuracy']:.1f} "
                  f"| u {t['u']:.2f} | v {t['v']:.2f} | distance {t['distance_l1_m']:.2f} m |")
-    if "ml_recall_row" in next(iter(t["classes"].values())):
-        # the paper's Table 2: multi-label calls by the view's class (recall) and by the call (precision)
-        heads = " | ".join(f"{n} called" for n in names)
-        lines += ["", "Multi-label confusion (paper Table 2): recall % (share of the truth class's views that call each "
-                  "class present) / precision % (share of the views calling that class that are of the truth class)", "",
-                  f"| truth | {heads} |", "|---" * (len(names) + 1) + "|"]
-        for name, r in t["classes"].items():
-            cells = " | ".join(f"{100 * a:.1f} / {100 * b:.1f}" for a, b in
-                               zip(r["ml_recall_row"], [t["classes"][n]["ml_precision_col"][names.index(name)]
-                                                        for n in names]))
-            lines.append(f"| {name} | {cells} |")
+    # the paper's Table 2: multi-label calls by the view's class (recall) and by the call (precision)
+    heads = " | ".join(f"{n} called" for n in names)
+    lines += ["", "Multi-label confusion (paper Table 2): recall % (share of the truth class's views that call each "
+              "class present) / precision % (share of the views calling that class that are of the truth class)", "",
+              f"| truth | {heads} |", "|---" * (len(names) + 1) + "|"]
+    for name, r in t["classes"].items():
+        precision = [t["classes"][n]["ml_precision_col"][names.index(name)] for n in names]
+        cells = " | ".join(f"{100 * a:.1f} / {100 * b:.1f}" for a, b in zip(r["ml_recall_row"], precision))
+        lines.append(f"| {name} | {cells} |")
     return "\n".join(lines) + "\n"
