@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import datetime
 import json
+import math
 import os
 import subprocess
 from pathlib import Path
@@ -46,6 +47,17 @@ def training_data(payload: dict) -> dict:
     return out
 
 
+def _strict_json(value):
+    """value with every non-finite float (NaN, inf: not JSON) replaced by None, recursively."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _strict_json(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_strict_json(v) for v in value]
+    return value
+
+
 def provenance(checkpoint, payload: dict, opset: int) -> dict:
     import onnx
     import torch
@@ -55,7 +67,7 @@ def provenance(checkpoint, payload: dict, opset: int) -> dict:
     return {
         "checkpoint": os.path.basename(os.fspath(checkpoint)),
         "checkpoint_sha256": sha256_file(checkpoint),
-        **training_data(payload),
+        **_strict_json(training_data(payload)),  # a run without validation records NaN
         "git": git_revision(),
         "exported_at": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         "tracenet_version": __version__,

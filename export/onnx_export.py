@@ -161,11 +161,12 @@ def _int8(fp32_path, int8_path, layout, grid_note, model, input_hw, calib, eval_
     log(f"int8: calibrating on {len(frames)} frames from {len(calib)} drive(s)")
     info = quantize.quantize(fp32_path, int8_path, layout, frames)
     q = onnx.load(str(int8_path))
+    doc = q.doc_string + " (int8 QDQ)"   # once: stamp runs twice on the same model
 
     def stamp(extra):
         prov = dict(layout.provenance, precision="int8", quantization={**info, **extra})
         lay = dataclasses.replace(layout, provenance=prov)
-        metadata.set_metadata(q, metadata.metadata_props(lay, grid_note), q.doc_string + " (int8 QDQ)")
+        metadata.set_metadata(q, metadata.metadata_props(lay, grid_note), doc)
         _save(q, int8_path)
 
     stamp({"calibration_drives": [Path(p).name for p in calib]})

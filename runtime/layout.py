@@ -27,6 +27,7 @@ the last row, column round((u - window_w/2) / s).
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass, field
 
 from .errors import TraceNetError
@@ -125,6 +126,10 @@ def parse_input(meta: dict) -> InputSpec:
                          tuple(map(float, d["std"])), str(d.get("photometric_norm", "none")))
     except (KeyError, TypeError, ValueError) as e:
         raise ModelMetadataError(f"model metadata 'tracenet.input' is malformed ({e})") from None
+    if spec.height < 1 or spec.width < 1 or len(spec.mean) != 3 or len(spec.std) != 3 \
+            or not all(math.isfinite(v) for v in spec.mean + spec.std) or min(spec.std) <= 0:
+        raise ModelMetadataError("model metadata 'tracenet.input' is malformed (height and width must be positive, "
+                                 "mean and std three finite numbers, std above 0)")
     if spec.layout not in ("NCHW-float", "NHWC-uint8") or spec.color not in ("RGB", "BGR"):
         raise ModelMetadataError(f"model metadata 'tracenet.input': unknown layout/colour {spec.layout}/{spec.color}")
     return spec
@@ -134,21 +139,44 @@ def _offset_y(d: dict):
     return None if d.get("offset_y") is None else float(d["offset_y"])
 
 
+def _check_head(key: str, head):
+    offsets = (head.offset, head.row_offset)
+    window = getattr(head, "window", (1, 1))
+    if head.stride < 1 or not all(math.isfinite(v) for v in offsets) or min(window) < 1:
+        raise ModelMetadataError(f"model metadata '{key}' is malformed (stride and window must be positive, "
+                                 "offsets finite)")
+    return head
+
+
 def parse_attention_head(meta: dict) -> AttentionHead:
     d = _load(meta, "tracenet.head.attention")
     try:
-        return AttentionHead(str(d["output"]), int(d["stride"]), float(d["offset"]), _offset_y(d))
+        head = AttentionHead(str(d["output"]), int(d["stride"]), float(d["offset"]), _offset_y(d))
     except (KeyError, TypeError, ValueError) as e:
         raise ModelMetadataError(f"model metadata 'tracenet.head.attention' is malformed ({e})") from None
+    return _check_head("tracenet.head.attention", head)
 
 
 def parse_distance_head(meta: dict) -> DistanceHead:
     d = _load(meta, "tracenet.head.distance")
     try:
-        return DistanceHead(str(d["output"]), int(d["stride"]), float(d["offset"]),
+        head = DistanceHead(str(d["output"]), int(d["stride"]), float(d["offset"]),
                             (int(d["window"][0]), int(d["window"][1])), _offset_y(d))
     except (KeyError, TypeError, ValueError, IndexError) as e:
         raise ModelMetadataError(f"model metadata 'tracenet.head.distance' is malformed ({e})") from None
+    return _check_head("tracenet.head.distance", head)
+
+
+def _number(meta: dict, key: str, ok, what: str) -> float:
+    """A finite number for key that passes ok, else ModelMetadataError (never a bare TypeError)."""
+    v = _load(meta, key)
+    try:
+        x = float(v)
+    except (TypeError, ValueError):
+        x = math.nan
+    if isinstance(v, bool) or not math.isfinite(x) or not ok(x):
+        raise ModelMetadataError(f"model metadata '{key}' is {meta[key]!r}: {what}")
+    return x
 
 
 def parse_layout(meta: dict) -> ModelLayout:
@@ -162,5 +190,9 @@ def parse_layout(meta: dict) -> ModelLayout:
     if not isinstance(classes, list) or not classes or not all(isinstance(c, str) for c in classes):
         raise ModelMetadataError("model metadata 'tracenet.classes' must be a list of names")
     prov = _load(meta, "tracenet.provenance") if "tracenet.provenance" in meta else {}
+    if not isinstance(prov, dict):
+        raise ModelMetadataError("model metadata 'tracenet.provenance' must be a JSON object")
+    threshold = _number(meta, "tracenet.threshold", lambda x: 0.0 <= x < 1.0, "must be a probability in [0, 1)")
+    max_distance = _number(meta, "tracenet.max_distance_m", lambda x: x > 0.0, "must be a positive number of metres")
     return ModelLayout(tuple(classes), parse_input(meta), parse_attention_head(meta), parse_distance_head(meta),
-                       float(_load(meta, "tracenet.threshold")), float(_load(meta, "tracenet.max_distance_m")), prov)
+                       threshold, max_distance, prov)

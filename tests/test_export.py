@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import importlib.util
+import json
 import os
 import subprocess
 import sys
@@ -118,6 +119,23 @@ def test_metadata_is_the_models_layout_plus_provenance(exported, ckpt, net):
         assert prov["git"].startswith(head)
     assert prov["exported_at"].endswith("+00:00") and prov["tracenet_version"]
     assert '"pad_top_rows": 6' in meta["tracenet.grid"]
+
+
+def test_provenance_is_strict_json_when_the_checkpoint_recorded_nan(ckpt, tmp_path):
+    # the trainer records val NaN when it has no validation frames (train/trainer.py)
+    from export import metadata
+
+    payload = torch.load(ckpt, map_location="cpu", weights_only=False)
+    payload["extra"]["val"] = {"val_top1": float("nan"), "val_ml_recall": float("nan")}
+    lay = dataclasses.replace(load_checkpoint(ckpt)[0].layout((314, 628)),
+                              provenance=metadata.provenance(ckpt, payload, 18))
+    text = lay.to_metadata()["tracenet.provenance"]
+
+    def refuse(name):
+        raise ValueError(f"{name} is not JSON")
+
+    prov = json.loads(text, parse_constant=refuse)
+    assert prov["val"] == {"val_top1": None, "val_ml_recall": None}
 
 
 def test_the_runtime_session_matches_torch_at_every_size(exported, net):

@@ -80,6 +80,12 @@ def test_int8_reports_accuracy_and_speed_and_records_them(setup, tmp_path):
     assert prov["quantization"]["eval"]["int8_direction_accuracy"] == pytest.approx(r["int8_direction_accuracy"])
 
 
+def test_int8_doc_string_says_int8_once(setup):
+    *_, out, _ = setup
+    doc = onnx.load(str(out)).doc_string
+    assert doc.startswith("TraceNet ") and doc.count("(int8 QDQ)") == 1, doc
+
+
 def test_int8_runs_in_the_runtime_close_to_fp32(setup, tmp_path):
     _, ckpt, _, out, _ = setup
     fp32 = tmp_path / "fp32.onnx"
