@@ -23,8 +23,8 @@ import torch
 from runtime.drivelog import read_drive
 from train.model.config import CLASSES
 from train.model.photometric import SUBSAMPLE, frame_statistics
-from train.views import (KINDS, PartialLabel, crop, mirror_class, mirror_image, mirror_label, outside_zone_cells,
-                         safe_zone, sample_views, stack_targets, zone_box)
+from train.views import (KINDS, PartialLabel, crop, mirror_class, mirror_image, mirror_label, negative_view,
+                         outside_zone_cells, safe_zone, sample_views, stack_targets, zone_box)
 
 
 @dataclass(frozen=True)
@@ -228,6 +228,23 @@ class ViewSampler:
         self.by_class = _by_class(self.examples)
         self.frames_by_class = _by_class(self.frame_examples)
         self.class_balanced = class_balanced
+        self._views_fit = None   # _some_view_fits: None until first asked
+
+    def _some_view_fits(self) -> bool:
+        """Whether a view of one of self.kinds fits some frame the batch can draw.  S and P views
+        always fit; a negative view does not where no crop avoids the safe zone (narrow or low
+        frames).  Checked without touching the batch's random stream, once."""
+        if self._views_fit is None:
+            self._views_fit = any(k in ("S", "P") for k in self.kinds)
+            probe = np.random.default_rng(0)
+            for ex in ([] if self._views_fit else self.examples):
+                hw = self.store.image(ex.drive, ex.frame).shape[:2]
+                anchors = (ex.label, *ex.extras) if self.extra_anchor else (ex.label,)
+                labels = [m for a in anchors for m in ((a, mirror_label(a, hw[1])) if self.mirror else (a,))]
+                if any(negative_view(hw, a, probe, self.size, self.zone_hw) is not None for a in labels):
+                    self._views_fit = True
+                    break
+        return self._views_fit
 
     def _frame_statistics(self, img, params) -> np.ndarray:
         """The view's frame statistics: the frame under the view's light, colour, tone and noise
@@ -266,6 +283,10 @@ class ViewSampler:
             kind = self.kinds[rng.integers(len(self.kinds))]
             got = sample_views(img.shape[:2], label, rng, kinds=(kind,), size=self.size, zone_hw=self.zone_hw)
             if not got:  # a negative view that does not fit this frame
+                if not self._some_view_fits():   # nor any other: drawing again would never end
+                    raise ValueError(f"no {'/'.join(self.kinds)} view fits any training frame: a negative "
+                                     f"{self.size}-pixel view must avoid the {self.zone_hw[0]}x{self.zone_hw[1]} "
+                                     "safe zone inside the frame; add S or P views (--views)")
                 continue
             view = got[0]
             if extras:

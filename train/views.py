@@ -133,16 +133,20 @@ def positive_view(image_hw, label: PartialLabel, rng, size=224, zone_hw=(90, 160
 def negative_view(image_hw, label: PartialLabel, rng, size=224, zone_hw=(90, 160)):
     """A crop disjoint from the safe zone, or None if none fits.
 
-    The crops that avoid the zone are the union of four rectangles of top-left corners (left
-    of, right of, above, below the zone); one is drawn with probability proportional to its
-    number of corners, then a corner uniformly inside it."""
+    The top-left corners of the crops that avoid the zone (left of, right of, above, below it)
+    are split into four disjoint rectangles: left, right, and above / below in the columns
+    between them (a corner both left of and above the zone is counted once); one is drawn
+    with probability proportional to its number of corners, then a corner uniformly inside
+    it, so every such corner is equally likely."""
     h, w = image_hw
     zx0, zy0, zx1, zy1 = safe_zone(image_hw, label, zone_hw)
     ax, ay = (0, w - size), (0, h - size)  # all corners inside the image, inclusive
-    regions = [((ax[0], min(ax[1], zx0 - size)), ay),   # left: x0 + size <= zx0
-               ((max(ax[0], zx1), ax[1]), ay),          # right: x0 >= zx1
-               (ax, (ay[0], min(ay[1], zy0 - size))),   # above: y0 + size <= zy0
-               (ax, (max(ay[0], zy1), ay[1]))]          # below: y0 >= zy1
+    left = (ax[0], min(ax[1], zx0 - size))              # x0 + size <= zx0
+    right = (max(ax[0], zx1), ax[1])                    # x0 >= zx1
+    between = (max(ax[0], left[1] + 1), min(ax[1], right[0] - 1))   # neither left nor right
+    regions = [(left, ay), (right, ay),
+               (between, (ay[0], min(ay[1], zy0 - size))),   # above: y0 + size <= zy0
+               (between, (max(ay[0], zy1), ay[1]))]          # below: y0 >= zy1
     counts = np.array([max(0, x[1] - x[0] + 1) * max(0, y[1] - y[0] + 1) for x, y in regions], float)
     if counts.sum() == 0:
         return None
