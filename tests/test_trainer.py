@@ -88,6 +88,14 @@ def test_weight_average_is_the_hand_computed_one():
         WeightAverage(net, 1.0)
 
 
+def test_resume_with_other_options_is_refused_naming_them(tmp_path):
+    train(cfg(tmp_path, "cut", epochs=3, _stop_after_epochs=1), progress=False)
+    with pytest.raises(ValueError, match=r"options differ.*lr: 0\.001 -> 0\.002.*centre_loss: 'none' -> 'turns'"):
+        train(cfg(tmp_path, "cut", epochs=3, lr=2e-3, centre_loss="turns"), resume=True, progress=False)
+    # where it writes and how many threads may change
+    train(cfg(tmp_path, "cut", epochs=3, threads=2), resume=True, progress=False)
+
+
 def test_checkpoint_ships_the_weight_average_and_resume_is_exact(tmp_path):
     full = train(cfg(tmp_path, "full", epochs=3, ema_decay=0.9), progress=False)
     p = read_payload(full)

@@ -96,6 +96,20 @@ def centre_classes(name: str) -> tuple:
     return CENTRE_LOSS_CLASSES[name]
 
 
+# TrainConfig fields a resumed run may change: where it writes, how many threads, the test switch
+RESUME_MAY_CHANGE = ("labels", "out", "threads", "_stop_after_epochs")
+
+
+def resume_differences(saved: dict, cfg: TrainConfig) -> list:
+    """The TrainConfig fields whose value differs from the checkpoint's run, as 'name: saved -> now'.
+    A resumed run must be the run that was killed: another option would silently change the loss
+    balancing, the schedule or the views from the middle on."""
+    now = json.loads(json.dumps(asdict(cfg)))      # tuples -> lists, as in the saved copy
+    saved = json.loads(json.dumps(saved))
+    return [f"{k}: {saved.get(k)!r} -> {now[k]!r}" for k in now
+            if k not in RESUME_MAY_CHANGE and k in saved and saved[k] != now[k]]
+
+
 def _device():
     """This process's device: its GPU under torchrun (LOCAL_RANK) when CUDA is there, else the CPU."""
     if torch.cuda.is_available():
@@ -277,6 +291,11 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path
     payload = read_payload(last) if resume and last.exists() else None
     if resume and payload is None and rank == 0:
         print(f"no checkpoint at {last}: starting fresh")
+    if payload is not None and "train_config" in payload.get("extra", {}):
+        changed = resume_differences(payload["extra"]["train_config"], cfg)
+        if changed:
+            raise ValueError(f"--resume {last}: the options differ from the run it continues ({'; '.join(changed)}); "
+                             "resume with the same options, or train into another --out")
     start = read_payload(cfg.init) if cfg.init and payload is None else None
     if payload is not None or start is not None:
         mcfg = TraceNetConfig.from_dict(dict((payload or start)["model_args"]))
