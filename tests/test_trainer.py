@@ -96,6 +96,20 @@ def test_resume_with_other_options_is_refused_naming_them(tmp_path):
     train(cfg(tmp_path, "cut", epochs=3, threads=2), resume=True, progress=False)
 
 
+def test_whole_frames_from_drives_of_two_sizes_are_refused_before_training(tmp_path):
+    # full_batch stacks whole frames into one tensor: before, a numpy error at some later step
+    a = json.loads(make_labelled_drives(tmp_path / "a").read_text())
+    b = json.loads(make_labelled_drives(tmp_path / "b", width=336).read_text())
+    b["drives"][0]["name"] = "drive_1"
+    for idx, root in ((a, tmp_path / "a"), (b, tmp_path / "b")):
+        for e in idx["drives"]:
+            e["labels"] = str(root / "labels" / e["labels"])
+    index = tmp_path / "labels-index.json"
+    index.write_text(json.dumps({**a, "drives": a["drives"] + b["drives"]}))
+    with pytest.raises(ValueError, match=r"one frame size: \S+/a/drive_0 is 320x240, \S+/b/drive_0 is 336x240"):
+        train(cfg(tmp_path, "mixed", labels=str(index), full_frames=2, val_fraction=0.0), progress=False)
+
+
 def test_checkpoint_ships_the_weight_average_and_resume_is_exact(tmp_path):
     full = train(cfg(tmp_path, "full", epochs=3, ema_decay=0.9), progress=False)
     p = read_payload(full)

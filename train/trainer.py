@@ -350,6 +350,13 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path
     att = model.layout((mcfg.view_size, mcfg.view_size)).attention  # cell centres of a view
     if cfg.zone_negatives:
         zone_neg = (att.stride, (att.offset, att.row_offset), cfg.zone_margin)
+    if cfg.full_frames:
+        sizes = {}
+        for d in sorted({e.drive for e in (frame_pool or train_ex)}):
+            sizes.setdefault(store.image(d, 0).shape[:2], str(drive_paths[d]))
+        if len(sizes) > 1:   # whole frames are stacked into one batch tensor
+            raise ValueError("--full-frames needs drives of one frame size: " + ", ".join(
+                f"{name} is {w}x{h}" for (h, w), name in sizes.items()))
     sampler = ViewSampler(store, train_ex, mcfg.view_size, tuple(cfg.views), True, cfg.class_balanced,
                           augmenter, mcfg.mean, mcfg.std, zone_neg, mcfg.safe_zone_hw, cfg.oracle,
                           frame_stats=mcfg.photometric_norm != "none", extra_anchor=cfg.extra_anchor,
