@@ -12,8 +12,9 @@ int8 file runs 27 % faster that way (bench/bench_int8_head.py, docs/benchmarks.m
 QuantizeLinear sits after them.
 
 Calibration frames are read from the drives (runtime.drivelog.read_drive), spread evenly over
-all their frames and resized to the declared input size exactly as `tracenet evaluate` feeds
-an ONNX model (train/evaluate.py OnnxPredictor), then fed in the file's own input format.
+all their frames and resized to the declared input size by the robot's own rule
+(runtime.preprocess.resize_to, which the int8 gate's OnnxPredictor uses too), then fed in the
+file's own input format.
 
 The gate: direction-level accuracy (train.metrics.CompleteAffordanceScore, the shared decoder
 runtime.decode.decode, truth.jsonl) of the fp32 and the int8 file on the evaluation drives,
@@ -28,6 +29,7 @@ from contextlib import contextmanager
 import numpy as np
 
 from runtime.errors import TraceNetError
+from runtime.preprocess import resize_to
 
 from .graph import STAGE_PREFIX
 
@@ -41,15 +43,6 @@ class QuantizationRefused(TraceNetError):
     pass
 
 
-def _resize(img, hw):
-    import cv2
-
-    if img.shape[:2] == tuple(hw):
-        return img
-    shrink = img.shape[0] > hw[0] and img.shape[1] > hw[1]
-    return cv2.resize(img, (hw[1], hw[0]), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
-
-
 def calibration_frames(drive_paths, n: int, hw) -> list:
     """n BGR frames at hw = (H, W), evenly spread over all frames of the drives."""
     from runtime.drivelog import read_drive
@@ -59,7 +52,7 @@ def calibration_frames(drive_paths, n: int, hw) -> list:
     if not index:
         raise TraceNetError(f"--calib {' '.join(map(str, drive_paths))}: no frames to calibrate with")
     picks = np.unique(np.linspace(0, len(index) - 1, min(n, len(index))).round().astype(int))
-    return [_resize(index[k][0].image(index[k][1]), hw) for k in picks]
+    return [resize_to(index[k][0].image(index[k][1]), hw[1], hw[0]) for k in picks]
 
 
 def _reader(input_name, layout, frames):

@@ -48,14 +48,21 @@ def make_plan(frame_w: int, frame_h: int, cfg, out_w: int, out_h: int) -> Plan:
     return Plan(x0, y0, w, h, out_w, out_h, stereo)
 
 
-def apply_plan(frame: np.ndarray, plan: Plan) -> np.ndarray:
+def resize_to(img: np.ndarray, out_w: int, out_h: int) -> np.ndarray:
+    """The one resize rule for frames fed to a model (the robot's, int8 calibration, scoring):
+    area averaging when shrinking both ways, bilinear otherwise."""
     import cv2
 
+    h, w = img.shape[:2]
+    if (w, h) == (out_w, out_h):
+        return img
+    shrink = w > out_w and h > out_h
+    return cv2.resize(img, (out_w, out_h), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
+
+
+def apply_plan(frame: np.ndarray, plan: Plan) -> np.ndarray:
     img = frame[plan.y0:plan.y0 + plan.h, plan.x0:plan.x0 + plan.w]
-    if (plan.w, plan.h) != (plan.out_w, plan.out_h):
-        shrink = plan.w > plan.out_w and plan.h > plan.out_h
-        img = cv2.resize(img, (plan.out_w, plan.out_h), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
-    return np.ascontiguousarray(img)
+    return np.ascontiguousarray(resize_to(img, plan.out_w, plan.out_h))
 
 
 def pinhole(width: int, height: int, hfov_deg: float) -> Camera:

@@ -96,7 +96,9 @@ def test_corrupt_and_empty_frames_come_back_as_none(tmp_path):
     folder = _folder(tmp_path / "f", 4)
     (folder / "0001.png").write_bytes(b"\x89PNG\r\n\x1a\n this is not an image")
     (folder / "0002.png").write_bytes(b"")
-    src = ImageFolderSource(folder, Pacer(threading.Event()), fps=200.0, loop=False)
+    # 10 fps: a paced source drops frames that came due while nothing read them, and at 200 fps
+    # a loaded machine missed one (the test then read past the end)
+    src = ImageFolderSource(folder, Pacer(threading.Event()), fps=10.0, loop=False)
     got = [src.read()[0] for _ in range(4)]
     assert got[0] is not None and got[1] is None and got[2] is None and got[3] is not None
 

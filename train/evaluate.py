@@ -19,6 +19,7 @@ import numpy as np
 from runtime.decode import decode
 from runtime.drivelog import read_drive
 from runtime.files import atomic_path, atomic_write_text
+from runtime.preprocess import resize_to
 from train.metrics import (CompleteAffordanceScore, StandardViewScore, complete_table_markdown,
                            demonstration_table_markdown, standard_table_markdown, switch_table_markdown,
                            truth_sets, truth_switch_distance)
@@ -93,9 +94,7 @@ class OnnxPredictor:
         if image_bgr.shape[:2] != (s.height, s.width):
             if not self.resize:
                 self.check_size(image_bgr.shape[:2])
-            import cv2
-
-            image_bgr = cv2.resize(image_bgr, (s.width, s.height), interpolation=cv2.INTER_AREA)
+            image_bgr = resize_to(image_bgr, s.width, s.height)   # as the robot's preprocessing
         att, dist = s.run(image_bgr)
         return att[0], dist[0], None, s.layout
 
