@@ -1,11 +1,12 @@
 """What one training step of the demo's net costs on this CPU, and whether bf16 autocast or
 torch.compile would buy more steps inside the 20-minute budget.
 
-    .venv/bin/python bench/bench_train_step.py [--repeats 5] [--batch 32] [--threads 2]
+    .venv/bin/python bench/bench_train_step.py [--repeats 5] [--batch 32] [--threads 2] [--vgg16]
 
 One step = forward + backward + AdamW on `--batch` random 224 x 224 views (the demo recipe:
-EfficientNet-Lite0 cut to 10 blocks, first 3 frozen, channels_last, --photometric-norm
-standardise).  The variants run interleaved in one process, so the machine's load falls on all
+EfficientNet-Lite0 cut to 10 blocks, first 6 frozen, channels_last, --photometric-norm
+standardise).  `--vgg16` adds the paper's backbone trained whole (nothing pretrained here to
+freeze) with the same heads and step, and what the demo's 500 steps would take with it.  The variants run interleaved in one process, so the machine's load falls on all
 alike; the first step of each is warm-up (oneDNN primitive creation; for torch.compile, the
 compilation, reported on its own).  Prints a Markdown table: machine, command, the fp32 eager
 step (the trainer's, the baseline of the same run) against each variant, median / min seconds
@@ -24,7 +25,10 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 
-def build(batch: int):
+DEMO_STEPS = 500   # tracenet demo: 10 epochs x 50 steps
+
+
+def build(batch: int, backbone: str = "efficientnet_lite0", frozen_blocks: int = 6):
     import torch
 
     from train.model.config import TraceNetConfig
@@ -32,10 +36,10 @@ def build(batch: int):
     from train.trainer import freeze
 
     torch.manual_seed(0)
-    cfg = TraceNetConfig(backbone="efficientnet_lite0", pretrained=None, trunk_blocks=10,
-                         photometric_norm="standardise")
+    extra = {"trunk_blocks": 10} if backbone == "efficientnet_lite0" else {}
+    cfg = TraceNetConfig(backbone=backbone, pretrained=None, photometric_norm="standardise", **extra)
     model = build_model(cfg).to(memory_format=torch.channels_last)
-    frozen = freeze(model, 3)
+    frozen = freeze(model, frozen_blocks)
     model.train()
     for b in frozen:
         b.eval()
@@ -64,6 +68,7 @@ def main(argv=None) -> int:
     ap.add_argument("--batch", type=int, default=32, help="views per step (the demo: 32)")
     ap.add_argument("--threads", type=int, default=2, help="torch threads (this machine: 2 cores)")
     ap.add_argument("--no-compile", action="store_true", help="skip the torch.compile variant (~1 min to compile)")
+    ap.add_argument("--vgg16", action="store_true", help="add the paper's vgg16 backbone, fp32 eager (~30 s a step here)")
     args = ap.parse_args(argv)
     import torch
 
@@ -80,6 +85,9 @@ def main(argv=None) -> int:
         variants["torch.compile (inductor), fp32"] = make_step(torch.compile(model), opt, x, stats, False)
         variants["torch.compile (inductor), fp32"]()  # compiles
         compile_s = time.perf_counter() - t
+    vgg = "vgg16, trained whole, fp32 eager"
+    if args.vgg16:
+        variants[vgg] = make_step(*build(args.batch, "vgg16", 0), False)
     times = {name: [] for name in variants}
     for name, step in variants.items():
         step()  # warm-up
@@ -99,6 +107,10 @@ def main(argv=None) -> int:
         print(f"| {name} | {med:.2f} | {min(ts):.2f} | {base / med:.2f}x |")
     if compile_s is not None:
         print(f"\ntorch.compile: {compile_s:.0f} s to compile (the first step).")
+    if args.vgg16:
+        v = statistics.median(times[vgg])
+        print(f"\n{DEMO_STEPS} steps (the demo's schedule), steps alone: the demo's net {DEMO_STEPS * base / 60:.0f} min, "
+              f"vgg16 {DEMO_STEPS * v / 3600:.1f} h ({v / base:.0f}x).")
     return 0
 
 
