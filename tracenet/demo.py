@@ -60,7 +60,7 @@ def plan(out: Path, small: bool, seed: int = 0) -> list:
               [labels / "labels-index.json"]),
         Stage("train", ["train", str(labels), "--out", str(traind), "--hold-out", held_out, "--epochs",
                         str(epochs), "--steps", str(steps), "--seed", str(seed), "--quiet", "--lr", "5e-4",
-                        "--backbone", "efficientnet_lite0", "--pretrained", "imagenet", "--freeze-blocks", "6",
+                        "--backbone", "efficientnet_lite0", "--pretrained", "imagenet", "--freeze-blocks", "3",
                         "--trunk-blocks", "10", "--augment", "strong", "--zone-negatives",
                         "--photometric-norm", "standardise", "--ml-pos-weight", "2"],
               [traind / "last.pt"]),
