@@ -4,7 +4,7 @@ torch.compile would buy more steps inside the 20-minute budget.
     .venv/bin/python bench/bench_train_step.py [--repeats 5] [--batch 32] [--threads 2] [--vgg16]
 
 One step = forward + backward + AdamW on `--batch` random 224 x 224 views (the demo recipe:
-EfficientNet-Lite0 cut to 10 blocks, first 6 frozen, channels_last, --photometric-norm
+EfficientNet-Lite0 cut to 10 blocks, first 3 frozen, channels_last, --photometric-norm
 standardise).  `--vgg16` adds the paper's backbone trained whole (nothing pretrained here to
 freeze) with the same heads and step, and what the demo's 500 steps would take with it.  The variants run interleaved in one process, so the machine's load falls on all
 alike; the first step of each is warm-up (oneDNN primitive creation; for torch.compile, the
@@ -28,7 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 DEMO_STEPS = 500   # tracenet demo: 10 epochs x 50 steps
 
 
-def build(batch: int, backbone: str = "efficientnet_lite0", frozen_blocks: int = 6):
+def build(batch: int, backbone: str = "efficientnet_lite0", frozen_blocks: int = 3):
     import torch
 
     from train.model.config import TraceNetConfig
