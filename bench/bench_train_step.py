@@ -6,8 +6,8 @@ torch.compile would buy more steps inside the 20-minute budget.
 One step = forward + backward + AdamW on `--batch` random 224 x 224 views (the demo recipe:
 EfficientNet-Lite0 cut to 10 blocks, first 3 frozen, channels_last, --photometric-norm
 standardise).  `--vgg16` adds the paper's backbone trained whole (nothing pretrained here to
-freeze) with the same heads and step, and what the demo's 500 steps would take with it.  The variants run interleaved in one process, so the machine's load falls on all
-alike; the first step of each is warm-up (oneDNN primitive creation; for torch.compile, the
+freeze) with the same heads and step, and what the demo's 500 steps would take with it.  The
+variants run interleaved in one process, so the machine's load falls on all alike; the first step of each is warm-up (oneDNN primitive creation; for torch.compile, the
 compilation, reported on its own).  Prints a Markdown table: machine, command, the fp32 eager
 step (the trainer's, the baseline of the same run) against each variant, median / min seconds
 and the ratio of medians.  No data loading: `tracenet train` adds view sampling and augmentation
@@ -68,7 +68,7 @@ def main(argv=None) -> int:
     ap.add_argument("--batch", type=int, default=32, help="views per step (the demo: 32)")
     ap.add_argument("--threads", type=int, default=2, help="torch threads (this machine: 2 cores)")
     ap.add_argument("--no-compile", action="store_true", help="skip the torch.compile variant (~1 min to compile)")
-    ap.add_argument("--vgg16", action="store_true", help="add the paper's vgg16 backbone, fp32 eager (~30 s a step here)")
+    ap.add_argument("--vgg16", action="store_true", help="add the paper's vgg16 backbone, fp32 eager (~25 s a step on 2 cores)")
     args = ap.parse_args(argv)
     import torch
 
