@@ -7,8 +7,9 @@ One step = forward + backward + AdamW on `--batch` random 224 x 224 views (the d
 EfficientNet-Lite0 cut to 10 blocks, first 3 frozen, channels_last, --photometric-norm
 standardise).  `--vgg16` adds the paper's backbone trained whole (nothing pretrained here to
 freeze) with the same heads and step, and what the demo's 500 steps would take with it.  The
-variants run interleaved in one process, so the machine's load falls on all alike; the first step of each is warm-up (oneDNN primitive creation; for torch.compile, the
-compilation, reported on its own).  Prints a Markdown table: machine, command, the fp32 eager
+variants run interleaved in one process, so the machine's load falls on all alike; the first
+step of each is warm-up (oneDNN primitive creation; for torch.compile, the compilation,
+reported on its own).  Prints a Markdown table: machine, command, the fp32 eager
 step (the trainer's, the baseline of the same run) against each variant, median / min seconds
 and the ratio of medians.  No data loading: `tracenet train` adds view sampling and augmentation
 on the main thread.
