@@ -1,6 +1,7 @@
 """File helpers every part shares: atomic writes (nothing half-written under the real name) and hashing."""
 from __future__ import annotations
 
+import glob
 import hashlib
 import os
 import tempfile
@@ -11,8 +12,11 @@ from pathlib import Path
 @contextmanager
 def atomic_path(path, suffix: str = ".tmp"):
     """Yield a temporary path in `path`'s folder; on success it is fsynced and renamed onto
-    `path` (os.replace, atomic on POSIX), on any error it is removed.  `suffix` lets writers
-    that pick a format by extension (cv2.imwrite, matplotlib) see the right one."""
+    `path` (os.replace, atomic on POSIX), and the folder is fsynced so that the rename itself
+    survives a power cut (the robot's model and stats files); on any error it is removed.
+    `suffix` lets writers that pick a format by extension (cv2.imwrite, matplotlib) see the
+    right one.  A SIGKILL between mkstemp and the rename leaves the temporary file behind:
+    long-lived writers call remove_stale_temps at start."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix, dir=path.parent)
@@ -23,10 +27,38 @@ def atomic_path(path, suffix: str = ".tmp"):
             os.fsync(f.fileno())
         os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; outputs are ordinary files
         os.replace(tmp, path)
+        fsync_folder(path.parent)
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+
+
+def fsync_folder(folder) -> None:
+    """Make a rename inside `folder` durable (POSIX: the entry lives in the folder's data)."""
+    try:
+        fd = os.open(folder, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+    except OSError:  # a folder that cannot be opened (some network or Windows file systems)
+        return
+    try:
+        os.fsync(fd)
+    except OSError:  # file systems that refuse fsync on folders: the rename is still atomic
+        pass
+    finally:
+        os.close(fd)
+
+
+def remove_stale_temps(path, suffix: str = ".tmp") -> list[Path]:
+    """Remove the temporary files atomic_path(path, suffix) left when a writer was killed
+    (.NAME.XXXXXXXX.tmp beside `path`); -> the files removed.  Call only where no other
+    process writes `path` at the same time."""
+    path = Path(path)
+    removed = []
+    for stale in path.parent.glob(f".{glob.escape(path.name)}.*{suffix}"):
+        if stale.is_file():
+            stale.unlink()
+            removed.append(stale)
+    return removed
 
 
 def _umask() -> int:

@@ -50,7 +50,11 @@ def test_resume_after_kill_equals_uninterrupted(tmp_path):
     metrics = tmp_path / "cut" / "metrics.csv"
     row1 = metrics.read_text().splitlines()[1]
     metrics.write_text(metrics.read_text() + "2" + row1[1:] + "\n" + "3,100,1.")
+    # ... or inside torch.save, which leaves atomic_path's temporary file behind
+    half = tmp_path / "cut" / ".last.pt.x8h2k1q0.tmp"
+    half.write_bytes(b"PK\x03\x04 half a zip")
     resumed = train(cfg(tmp_path, "cut", epochs=3), resume=True, progress=False)
+    assert not half.exists()
     a, b = weights(tmp_path / "full" / "last.pt"), weights(resumed)
     assert read_payload(resumed)["epoch"] == 2
     for k in a:

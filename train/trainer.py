@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from runtime.files import atomic_path, atomic_write_text
+from runtime.files import atomic_path, atomic_write_text, remove_stale_temps
 from train.checkpoint import read_payload, save_checkpoint, unwrap
 from train.dataset import FrameStore, ViewSampler, examples_from_labels, teacher_examples, truth_examples
 from train.ema import WeightAverage
@@ -286,6 +286,9 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     last = out / "last.pt"
+    if rank == 0:
+        for stale in remove_stale_temps(last):  # a kill inside torch.save (~90 MB for vgg16 each)
+            print(f"removed {stale.name}, a checkpoint half-written when an earlier run was killed")
 
     mcfg = TraceNetConfig.from_dict(dict(cfg.model)) if cfg.model else TraceNetConfig()
     payload = read_payload(last) if resume and last.exists() else None
