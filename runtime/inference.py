@@ -100,6 +100,11 @@ class ModelSession:
 
     def prepare(self, image_bgr: np.ndarray) -> np.ndarray:
         """The model's input tensor for an image already at the model's size (BGR, uint8)."""
+        if image_bgr.shape != (self.height, self.width, 3) or image_bgr.dtype != np.uint8:
+            # Another size would run (the graph is fully convolutional) but every pixel position
+            # the layout gives (centres, distance columns) is for the declared size.
+            raise ModelError(f"{self.path}: frame is {image_bgr.dtype} {image_bgr.shape}, the model takes uint8 "
+                             f"({self.height}, {self.width}, 3) BGR: resize with runtime.preprocess.resize_to")
         img = image_bgr[:, :, ::-1] if self.rgb else image_bgr
         if self.nhwc:
             return np.ascontiguousarray(img)[None]

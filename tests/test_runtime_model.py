@@ -40,6 +40,15 @@ def test_both_layouts_give_the_same_maps(tmp_path):
     np.testing.assert_allclose(dist_a, dist_b, atol=1e-4)
 
 
+@pytest.mark.parametrize("shape, dtype", [((H, W + 16, 3), np.uint8), ((H // 2, W // 2, 3), np.uint8),
+                                          ((H, W), np.uint8), ((H, W, 4), np.uint8), ((H, W, 3), np.float32)])
+def test_a_frame_of_another_size_or_type_is_refused_naming_the_model_size(tmp_path, shape, dtype):
+    # the graph would run on another size, but the layout's pixel positions are for the declared one
+    s = ModelSession(save_model(tmp_path / "m.onnx", height=H, width=W), warmup_runs=0)
+    with pytest.raises(ModelError, match=rf"m.onnx: frame is .*, the model takes uint8 \({H}, {W}, 3\)"):
+        s.infer(np.zeros(shape, dtype))
+
+
 def test_missing_file(tmp_path):
     with pytest.raises(ModelError, match="model file not found"):
         ModelSession(tmp_path / "none.onnx")
