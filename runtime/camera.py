@@ -16,6 +16,19 @@ import numpy as np
 BODY_TO_OPTICAL = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
 
 
+def resized_K(K: np.ndarray, sx: float, sy: float) -> np.ndarray:
+    """The intrinsics for the image resized by (sx, sy) as cv2.resize does it.  Pixel centres are
+    at integer coordinates (OpenCV's convention, and the decoder's cell centres 16 j + 7.5), so
+    pixel x of the resized image looks where (x + 0.5) / s - 0.5 did: the principal point moves
+    to (c + 0.5) s - 0.5, not c s (0.25 px off at half size)."""
+    k = np.array(K, dtype=float)
+    k[0] *= sx
+    k[1] *= sy
+    k[0, 2] += 0.5 * sx - 0.5
+    k[1, 2] += 0.5 * sy - 0.5
+    return k
+
+
 def rpy_to_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
     """R = Rz(yaw) @ Ry(pitch) @ Rx(roll): the child frame's axes in the parent frame."""
     cr, sr = np.cos(roll), np.sin(roll)
@@ -163,10 +176,7 @@ class Camera:
     def scaled(self, sx: float, sy: float | None = None) -> "Camera":
         """The same camera for an image resized by (sx, sy)."""
         sy = sx if sy is None else sy
-        k = self.K.copy()
-        k[0] *= sx
-        k[1] *= sy
-        return Camera(round(self.width * sx), round(self.height * sy), k, self.dist.copy(),
+        return Camera(round(self.width * sx), round(self.height * sy), resized_K(self.K, sx, sy), self.dist.copy(),
                       self.translation.copy(), self.rpy.copy())
 
     # --- camera.yaml --------------------------------------------------------------------

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .camera import Camera
+from .camera import Camera, resized_K
 
 
 @dataclass(frozen=True)
@@ -80,9 +80,7 @@ def transform_camera(cam: Camera, frame_w: int, frame_h: int, plan: Plan) -> Cam
     k = cam.K.copy()
     k[0, 2] -= plan.x0
     k[1, 2] -= plan.y0
-    sx, sy = plan.out_w / plan.w, plan.out_h / plan.h
-    k[0] *= sx
-    k[1] *= sy
+    k = resized_K(k, plan.out_w / plan.w, plan.out_h / plan.h)
     return Camera(plan.out_w, plan.out_h, k, cam.dist.copy(), cam.translation.copy(), cam.rpy.copy())
 
 

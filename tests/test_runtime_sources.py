@@ -202,12 +202,35 @@ def test_camera_follows_the_crop_and_resize():
     cm = transform_camera(cam, 1280, 720, plan)
     # the same scene point maps to the same bearing before and after
     for u, v in [(640.0, 500.0), (400.0, 600.0), (1100.0, 400.0)]:
-        uu = (u - plan.x0) * 628 / plan.w
-        vv = (v - plan.y0) * 314 / plan.h
+        uu = (u - plan.x0 + 0.5) * 628 / plan.w - 0.5   # cv2.resize's mapping, pixel centres at integers
+        vv = (v - plan.y0 + 0.5) * 314 / plan.h - 0.5
         assert cm.bearing_deg(uu, vv) == pytest.approx(cam.bearing_deg(u, v), abs=1e-6)
     level = pinhole(1280, 720, 90.0)
     level.rpy = np.zeros(3)
     assert level.bearing_deg(0.0) == pytest.approx(45.0, abs=1e-6)  # left edge of a level 90-degree camera
+
+
+@pytest.mark.parametrize("crop, size", [(None, (640, 320)), ((100, 40, 900, 450), (300, 150)),
+                                        (None, (1280, 640))])
+def test_the_camera_model_points_where_the_resized_image_shows(crop, size):
+    """A bright dot at a projected point, pushed through the real crop and cv2 resize, lands
+    where the transformed camera projects the same scene point (the half-pixel convention)."""
+    import cv2
+
+    cam = pinhole(1280, 640, 90.0)
+    cfg = CameraConfig(crop=crop, fit="stretch")
+    plan = make_plan(1280, 640, cfg, *size)
+    cm = transform_camera(cam, 1280, 640, plan)
+    pt = np.array([[8.0, 1.3, 0.4]])          # base frame: ahead, a little left, above ground
+    (u, v), = cam.project_base(pt)[0]
+    yy, xx = np.mgrid[0:640, 0:1280]
+    dot = np.exp(-((xx - u) ** 2 + (yy - v) ** 2) / (2 * 6.0 ** 2))   # sigma 6 px: smooth at half size
+    img = np.repeat((dot * 250).astype(np.float32)[:, :, None], 3, axis=2)
+    out = Preprocessor(cfg, *size)(img)[:, :, 0].astype(np.float64)
+    oy, ox = np.mgrid[0:out.shape[0], 0:out.shape[1]]
+    seen = np.array([(ox * out).sum(), (oy * out).sum()]) / out.sum()
+    (pu, pv), = cm.project_base(pt)[0]
+    assert np.abs(seen - [pu, pv]).max() < 0.05, (seen, (pu, pv))
 
 
 def test_capture_survives_errors_other_than_a_lost_camera(tmp_path):
