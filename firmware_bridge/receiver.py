@@ -16,7 +16,8 @@ firmware_bridge/c/tracenet_rx.c, applies the same order so both reject the same 
   ok                           ACCEPTED
   malformed                    not a can.Message at all (data None, ...): never from a real bus
 
-The first frame, and the first frame after a timeout, is accepted with any counter.
+The first frame is accepted with any counter; the first frame after a timeout with any counter
+but the last accepted one (a verbatim repeat stays counter_repeated).
 A message times out when no frame was accepted for its RxTimeoutMs (counted once per outage
 as "timeout" in ``counts`` and per message in ``timeouts``). ``feed`` never raises on
 anything a bus can deliver.
@@ -155,18 +156,21 @@ class Receiver:
                 return RxResult("out_of_range", name)
 
         kind = "ok"
-        if t.last_ok_ms is not None and now_ms - t.last_ok_ms >= t.spec.timeout_ms:
+        outage = t.last_ok_ms is not None and now_ms - t.last_ok_ms >= t.spec.timeout_ms
+        if outage:
             self._mark_timeout(t)  # an outage that check_timeouts() did not see: count it once
-            t.last_counter = None
         if t.last_counter is not None:
             delta = e2e.counter_delta(counter, t.last_counter)
             if delta == 0:
+                # Even after an outage: a frame repeated verbatim (stuck node, cyclic "last value")
+                # must never pass as new, or it refreshes the fail-safe every RxTimeoutMs.
                 return RxResult("counter_repeated", name)
-            if delta > t.spec.max_delta_counter:
-                t.last_counter = counter  # resynchronise: the next consecutive frame passes
-                return RxResult("counter_out_of_order", name)
-            if delta > 1:
-                kind = "counter_skipped"
+            if not outage:  # after an outage any other counter starts the sequence over
+                if delta > t.spec.max_delta_counter:
+                    t.last_counter = counter  # resynchronise: the next consecutive frame passes
+                    return RxResult("counter_out_of_order", name)
+                if delta > 1:
+                    kind = "counter_skipped"
 
         values = {s: raw[s] * scale + offset for s, scale, offset in t.scales}
         values["Counter"] = counter

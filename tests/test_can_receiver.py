@@ -83,7 +83,7 @@ def test_timeout_counted_once_and_restarts_sequence():
     assert rx.check_timeouts(0.200) == ["TurnCommand"]
     assert rx.check_timeouts(0.250) == []                      # one outage, one count
     assert rx.check_timeouts(0.300) == ["Heartbeat"]           # never seen: counted from first use
-    assert rx.feed_at_ms(tc(0), 500).kind == "ok"              # after an outage any counter starts over
+    assert rx.feed_at_ms(tc(9), 500).kind == "ok"              # after an outage any counter starts over
     assert rx.summary()["timeouts"] == {"TurnCommand": 1, "Heartbeat": 1}
     assert rx.counts["timeout"] == 2
 
@@ -91,7 +91,9 @@ def test_timeout_counted_once_and_restarts_sequence():
 def test_outage_seen_only_at_feed_is_still_counted():
     rx = Receiver(["TurnCommand"])
     rx.feed_at_ms(tc(3), 0)
-    assert rx.feed_at_ms(tc(3), 400).kind == "ok"  # same counter, but after a timeout
+    assert rx.feed_at_ms(tc(3), 400).kind == "counter_repeated"  # same counter after a timeout: still a repeat
+    assert rx.summary()["timeouts"]["TurnCommand"] == 1
+    assert rx.feed_at_ms(tc(4), 440).kind == "ok"
     assert rx.summary()["timeouts"]["TurnCommand"] == 1
 
 

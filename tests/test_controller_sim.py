@@ -71,6 +71,28 @@ def test_invalid_commands_do_not_keep_it_driving(buses):
     assert (ctl.decision.drive, ctl.decision.reason) == ("stop", "command_timeout")
 
 
+def test_a_node_repeating_the_last_command_verbatim_does_not_keep_it_driving(buses):
+    # The runtime dies after ten commands; a stuck mailbox re-sends the last frame every 40 ms.
+    # Before the fix each copy after a 200 ms outage passed as a new sequence and refreshed
+    # the fail-safe: 'left' forever.
+    _, bus = buses
+    clock = Clock()
+    ctl = DriveController(bus, clock=clock)
+    for i in range(10):
+        last = frames.turn_command("left", 4.0, 0.9, 3, True, i)
+        assert ctl.handle(last).ok
+        clock.t += 0.04
+    dead, late = clock.t - 0.04, []
+    for _ in range(50):
+        assert ctl.handle(last).kind == "counter_repeated"
+        for _ in range(4):
+            d = ctl.tick()
+            if clock.t - dead >= 0.2 + 1e-9:
+                late.append(d.drive)
+            clock.t += 0.01
+    assert len(late) > 150 and set(late) == {"stop"}
+
+
 def test_heartbeat_fault_stops_until_a_good_heartbeat(buses):
     _, bus = buses
     clock = Clock()

@@ -271,3 +271,26 @@ def test_stop_after_200_ms_without_a_valid_command(harness):
     ]
     assert harness("rx", lines) == expected
     assert python_rx(lines) == expected
+
+
+def test_a_frame_repeated_verbatim_after_a_timeout_is_still_a_repeat(harness):
+    # A stuck node re-sending the last TurnCommand must not refresh the fail-safe once per
+    # RxTimeoutMs (before: the counter was forgotten after an outage and the copy passed).
+    left = frames.turn_command("left", 5, 0.9, 3, True, 3)
+    lines = [_line(0, left), "T 200", _line(400, left), "T 450", _line(600, left),
+             _line(640, frames.turn_command("left", 5, 0.9, 3, True, 9))]  # another counter starts over
+    expected = ["ok 1 command", "- 3 command_timeout", "counter_repeated 3 command_timeout",
+                "- 3 command_timeout", "counter_repeated 3 command_timeout", "ok 1 command"]
+    assert harness("rx", lines) == expected
+    assert python_rx(lines) == expected
+
+
+def test_an_expired_command_stays_expired_across_the_millisecond_wrap(harness):
+    # uint32 milliseconds wrap after 49.7 days: (now - last_valid) became small again and the
+    # dead runtime's last command was driven for 200 ms each cycle (decide() now latches it).
+    wrap = 2 ** 32
+    lines = [_line(10, frames.turn_command("left", 5, 0.9, 3, True, 0)), "T 100", "T 300",
+             f"T {10 + wrap}", f"T {160 + wrap}", f"T {300 + wrap}",
+             _line(400 + wrap, frames.turn_command("right", 5, 0.9, 5, True, 1))]  # a new command is followed
+    assert harness("rx", lines) == ["ok 1 command", "- 1 command", "- 3 command_timeout", "- 3 command_timeout",
+                                    "- 3 command_timeout", "- 3 command_timeout", "ok 2 command"]

@@ -61,22 +61,24 @@ tracenet_rx_status_t tracenet_e2e_check_sequence(tracenet_e2e_state_t *state, ui
                                                  uint8_t max_delta_counter)
 {
     tracenet_rx_status_t status = TRACENET_RX_OK;
+    /* After an outage any counter starts over, except the last accepted one: a frame repeated
+       verbatim must never pass as new (it would refresh the fail-safe every timeout_ms). */
+    bool outage = state->have_ok && (uint32_t)(now_ms - state->last_ok_ms) >= timeout_ms;
 
-    if (state->have_ok && (uint32_t)(now_ms - state->last_ok_ms) >= timeout_ms) {
-        state->have_counter = false; /* after an outage, start over */
-    }
     if (state->have_counter) {
         uint8_t delta = (uint8_t)((counter + (TRACENET_E2E_COUNTER_MAX + 1u) - state->last_counter)
                                   % (TRACENET_E2E_COUNTER_MAX + 1u));
         if (delta == 0u) {
             return TRACENET_RX_COUNTER_REPEATED;
         }
-        if (delta > max_delta_counter) {
-            state->last_counter = counter; /* resynchronise on it */
-            return TRACENET_RX_COUNTER_OUT_OF_ORDER;
-        }
-        if (delta > 1u) {
-            status = TRACENET_RX_COUNTER_SKIPPED;
+        if (!outage) {
+            if (delta > max_delta_counter) {
+                state->last_counter = counter; /* resynchronise on it */
+                return TRACENET_RX_COUNTER_OUT_OF_ORDER;
+            }
+            if (delta > 1u) {
+                status = TRACENET_RX_COUNTER_SKIPPED;
+            }
         }
     }
     state->have_counter = true;

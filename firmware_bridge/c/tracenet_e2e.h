@@ -54,7 +54,7 @@ void tracenet_e2e_state_init(tracenet_e2e_state_t *state);
  * Counter sequence check of a frame whose CRC and contents already passed. Accepted
  * frames (OK, COUNTER_SKIPPED) update the state; COUNTER_OUT_OF_ORDER resynchronises on
  * the received counter; COUNTER_REPEATED changes nothing. After timeout_ms without an
- * accepted frame any counter is accepted again.
+ * accepted frame any counter but the last accepted one is accepted again.
  */
 tracenet_rx_status_t tracenet_e2e_check_sequence(tracenet_e2e_state_t *state, uint8_t counter,
                                                  uint32_t now_ms, uint32_t timeout_ms,

@@ -36,6 +36,7 @@ typedef enum {
 
 typedef struct {
     bool have_command;
+    bool command_expired;  /* latched by decide() once the command ran out: survives the uint32 wrap */
     uint32_t last_valid_ms;
     uint8_t direction;
     bool heartbeat_fault;
@@ -50,8 +51,10 @@ void tracenet_failsafe_on_turn_command(tracenet_failsafe_t *fs, uint32_t now_ms,
 /* Call for every heartbeat that tracenet_rx accepted. */
 void tracenet_failsafe_on_heartbeat(tracenet_failsafe_t *fs, uint8_t state);
 
-/* The direction to drive now (TRACENET_DRIVE_*); *reason_out (may be NULL) says why. */
-uint8_t tracenet_failsafe_decide(const tracenet_failsafe_t *fs, uint32_t now_ms,
+/* The direction to drive now (TRACENET_DRIVE_*); *reason_out (may be NULL) says why. Call it
+   every control tick: it latches the command timeout, so an expired command stays expired when
+   the millisecond clock wraps (2^32 ms, 49.7 days) until a new valid command arrives. */
+uint8_t tracenet_failsafe_decide(tracenet_failsafe_t *fs, uint32_t now_ms,
                                  tracenet_reason_t *reason_out);
 
 /* "command", "heartbeat_fault", ...: the same names as firmware_bridge.failsafe. */
