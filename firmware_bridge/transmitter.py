@@ -7,7 +7,8 @@ A send that fails (can.CanError, OSError, or whatever else a driver's send raise
 ``tx.errors`` / ``tx.counts`` and returns False, so the runtime degrades (its heartbeat can
 report can_error) instead of crashing. The counter still advances: the receiver sees a
 skipped counter (accepted) rather than a repeated one (rejected) if a failed frame did reach
-the bus after all.
+the bus after all. A listener that fails (the candump log's disk full) is counted in
+``tx.counts["log_errors"]``; the send still returns True, since the frame went out.
 """
 from __future__ import annotations
 
@@ -67,7 +68,12 @@ class Transmitter:
         if self.listener is not None:
             msg.is_rx = False
             msg.timestamp = msg.timestamp or time.time()
-            self.listener.on_message_received(msg)
+            try:
+                self.listener.on_message_received(msg)
+            except Exception as e:  # noqa: BLE001 - a full disk under the candump log must not
+                # stop the sender: the frame went out; the log misses it and says so in the counts
+                self.counts["log_errors"] += 1
+                self.last_error = f"{name}: log: {type(e).__name__}: {e}"
         return True
 
     def send_turn_command(self, direction: str, distance_m: float, confidence: float, drivable,

@@ -159,3 +159,24 @@ def test_candump_log_decodes_with_cantools(tmp_path):
     # And the Python side reads the same file back through python-can's reader.
     rx = Receiver()
     assert [rx.feed(m).kind for m in can.LogReader(str(log))] == ["ok"] * 5
+
+
+def test_a_failing_log_listener_does_not_stop_the_sender():
+    """The candump log's disk fills up: the frame still went out, the send says so, and the
+    failure is counted (before, the OSError escaped send and ended `tracenet controller-sim`)."""
+    class FullDisk(can.Listener):
+        def on_message_received(self, msg):
+            raise OSError(28, "No space left on device")
+
+    a = open_bus(interface="virtual", channel="bus-full-log")
+    b = open_bus(interface="virtual", channel="bus-full-log")
+    try:
+        tx = Transmitter(a, listener=FullDisk())
+        assert tx.send_turn_command("left", 3.0, 0.9, ("left",), True)
+        assert tx.send_turn_command("left", 2.5, 0.9, ("left",), True)
+        assert tx.sent == 2 and tx.errors == 0 and tx.counts["log_errors"] == 2
+        assert "No space left on device" in tx.last_error
+        assert Receiver().feed(b.recv(1.0)).kind == "ok"
+    finally:
+        a.shutdown()
+        b.shutdown()
