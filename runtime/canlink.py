@@ -121,6 +121,9 @@ class CanLink:
     # --- sending --------------------------------------------------------------------------
     def _send(self, name: str, msg) -> bool:
         """Send one frame, retrying; never raises."""
+        if self._stop.is_set():  # closed: a late sender (a heartbeat thread past its join) must not reopen
+            self.counts["failed"] += 1
+            return False
         if self.bus is None:
             if self._owns_bus and self.clock() >= self._next_open:
                 self._try_open()
@@ -240,6 +243,7 @@ class CanLink:
                     self.bus.shutdown()
                 except Exception:  # noqa: BLE001
                     pass
+                self.bus = None
         if self._dump is not None:
             with self._dump_lock:
                 self._dump.stop()

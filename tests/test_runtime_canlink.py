@@ -44,3 +44,26 @@ def test_a_bus_that_opens_late_keeps_one_counter_sequence(monkeypatch):
         link.close()
         tap.shutdown()
     assert [c for c, _ in seen] == [0, 1, 2, 3] and all(k == "ok" for _, k in seen), seen
+
+
+def test_a_send_after_close_neither_sends_nor_reopens_the_bus(monkeypatch):
+    """The daemon closes the link while its heartbeat thread, past the 0.5 s join, still sends:
+    that send fails and opens nothing (before: it reopened a bus that nobody shut down)."""
+    ch = channel_name()
+    cfg = parse_config({"can": {"interface": "virtual", "channel": ch}}).can
+    real, opened = canlink.open_bus, []
+    monkeypatch.setattr(canlink, "open_bus", lambda kwargs: opened.append(real(kwargs)) or opened[-1])
+    tap = can.Bus(interface="virtual", channel=ch)
+    link = canlink.CanLink(cfg, log=lambda m: None)
+    try:
+        assert link.send_command(stop_command("test"))
+        assert tap.recv(1.0) is not None
+        link.close()
+        link._next_open = 0.0
+        for _ in range(cfg.reopen_after + 2):
+            assert not link.send_heartbeat("running", [], 25.0)
+        assert len(opened) == 1 and link.bus is None
+        assert tap.recv(0.1) is None
+    finally:
+        link.close()
+        tap.shutdown()
