@@ -18,8 +18,10 @@ import yaml
 from .camera import Camera, quat_to_matrix
 from .errors import DriveLogError
 from .files import atomic_write_text  # noqa: F401  (re-exported: writers import it from here)
+from .files import imread_bgr
 
 QUAT_TOLERANCE = 1e-3  # |‖q‖ - 1| allowed before a quaternion is called non-unit
+DIRECTIONS = ("straight", "left", "right")  # truth.jsonl's direction names (the spec's)
 
 
 # --- poses --------------------------------------------------------------------------------
@@ -203,6 +205,11 @@ def read_camera(path) -> Camera:
     rpy = _numbers(_get(d, "extrinsics.rpy", path), 3, "extrinsics.rpy", path)
     if k[0] <= 0 or k[4] <= 0:
         raise DriveLogError(path, "camera_matrix: fx and fy must be positive")
+    if any(abs(a - b) > 1e-9 for a, b in zip((k[3], k[6], k[7], k[8]), (0.0, 0.0, 0.0, 1.0))):
+        # projection reads fx, skew, cx, fy, cy only: a transposed K (MATLAB's IntrinsicMatrix) or a
+        # scaled one would otherwise pass with the principal point silently at (0, 0)
+        raise DriveLogError(path, f"camera_matrix.data must be row-major [fx, s, cx, 0, fy, cy, 0, 0, 1]; "
+                                  f"got [{', '.join(f'{x:g}' for x in k)}]")
     return Camera(w, h, np.array(k).reshape(3, 3), dist, tr, rpy)
 
 
@@ -211,6 +218,8 @@ def _truth_entry(path, n, a, i):
     where = f"affordances[{i}]"
     if not isinstance(a, dict) or not isinstance(a.get("direction"), str):
         raise DriveLogError(path, f"{where} needs a 'direction' name", n)
+    if a["direction"] not in DIRECTIONS:  # scoring would never match it, silently
+        raise DriveLogError(path, f"{where}: direction '{a['direction']}' is not one of {', '.join(DIRECTIONS)}", n)
     if not isinstance(a.get("visible", True), bool):
         raise DriveLogError(path, f"{where} ({a['direction']}): 'visible' must be true or false", n)
     if a.get("visible", True):
@@ -239,8 +248,8 @@ def read_truth(path, n_frames, images=None):
         twice = sorted({d for d in names if names.count(d) > 1})
         if twice:  # which of two entries would scoring believe? (one per drivable direction)
             raise DriveLogError(path, f"direction '{twice[0]}' is listed {names.count(twice[0])} times", n)
-        if row.get("action") is not None and not isinstance(row["action"], str):
-            raise DriveLogError(path, f"'action' must be a direction name, got {row['action']!r}", n)
+        if row.get("action") is not None and row["action"] not in DIRECTIONS:
+            raise DriveLogError(path, f"'action' must be one of {', '.join(DIRECTIONS)}, got {row['action']!r}", n)
         k = len(rows)
         if images is not None and k < len(images) and "image" in row and row["image"] != images[k]:
             raise DriveLogError(path, f"'image' is '{row['image']}', but frame {k} of images.txt is "
@@ -273,10 +282,9 @@ class DriveLog:
         return self.root / self.frame_paths[i]
 
     def image(self, i: int) -> np.ndarray:
-        """Frame i as an 8-bit BGR array (OpenCV's order)."""
-        import cv2
-
-        img = cv2.imread(str(self.image_path(i)), cv2.IMREAD_COLOR)
+        """Frame i as an 8-bit BGR array (OpenCV's order), as stored: an EXIF orientation tag is
+        ignored, as read_drive(check_images=True) ignores it (camera.yaml describes the stored pixels)."""
+        img = imread_bgr(self.image_path(i))
         if img is None:
             raise DriveLogError(self.image_path(i), "image does not decode")
         return img

@@ -1,4 +1,5 @@
-"""File helpers every part shares: atomic writes (nothing half-written under the real name) and hashing."""
+"""File helpers every part shares: atomic writes (nothing half-written under the real name), image
+reading, hashing."""
 from __future__ import annotations
 
 import glob
@@ -75,6 +76,15 @@ def atomic_write_bytes(path, data: bytes) -> None:
 def atomic_write_text(path, text: str) -> None:
     with atomic_path(path) as tmp:
         Path(tmp).write_text(text)
+
+
+def imread_bgr(path):
+    """An image file as 8-bit BGR, as its pixels are stored (None if it does not decode).  An
+    EXIF orientation tag is ignored: camera.yaml and read_drive's size check describe the
+    stored pixels, and a rotated frame would not match them."""
+    import cv2
+
+    return cv2.imread(str(path), cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION)
 
 
 def sha256_file(path) -> str:

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import TraceNetError
+from .files import imread_bgr
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".ppm", ".pgm", ".tif", ".tiff", ".webp")
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mkv", ".mov", ".webm", ".m4v", ".mpg", ".mpeg")
@@ -140,7 +141,7 @@ def _imread(path: Path):
     if not path.exists():
         raise CameraLost(f"{path}: no longer there")
     try:
-        return _decoded(cv2.imread(str(path), cv2.IMREAD_COLOR))
+        return _decoded(imread_bgr(path))  # EXIF orientation ignored, as in drive logs
     except cv2.error:
         return None
 

@@ -6,8 +6,8 @@ import sys
 import numpy as np
 import pytest
 
-from runtime.camera import quat_to_yaw, yaw_to_quat
-from runtime.drivelog import Poses, read_drive, slerp
+from runtime.camera import Camera, quat_to_yaw, yaw_to_quat
+from runtime.drivelog import Poses, read_camera, read_drive, read_truth, slerp, write_drive
 from runtime.errors import DriveLogError
 from tests.drive_factory import make_drive
 
@@ -153,3 +153,72 @@ def test_validation_errors(tmp_path, case):
     assert r.returncode == 1
     assert r.stderr.startswith("error: ") and expected in r.stderr and "Traceback" not in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
+
+
+# DriveLog.image returns the frame read_drive(check_images=True) checked, EXIF or not (review fix)
+def test_exif_orientation_does_not_rotate_a_checked_frame(tmp_path):
+    Image = pytest.importorskip("PIL.Image")
+    root = tmp_path / "drive"
+    (root / "images").mkdir(parents=True)
+    yy, xx = np.mgrid[0:20, 0:40]  # 40 wide, 20 high: a smooth gradient that JPEG keeps
+    pixels = np.stack([xx * 6, yy * 12, 255 - xx * 6], axis=2).astype(np.uint8)
+    exif = Image.Exif()
+    exif[0x0112] = 6  # Orientation: "rotate 90 degrees clockwise to display"
+    Image.fromarray(pixels).save(root / "images/000000.jpg", exif=exif.tobytes(), quality=95)
+    cam = Camera(40, 20, [[20, 0, 20], [0, 20, 10], [0, 0, 1]])
+    write_drive(root, cam, Poses(np.array([0.0, 1.0]), np.zeros((2, 3)), yaw_to_quat(np.zeros(2))),
+                [0.5], ["images/000000.jpg"])
+    drive = read_drive(root, check_images=True)
+    img = drive.image(0)
+    assert img.shape == (20, 40, 3)
+    assert np.abs(img[:, :, ::-1].astype(int) - pixels).mean() < 8  # the stored pixels, not rotated
+
+
+# camera.yaml's camera_matrix must have the spec's layout, row-major K (review fix)
+CAMERA_YAML = """image_width: 628
+image_height: 314
+camera_matrix: {{rows: 3, cols: 3, data: {k}}}
+distortion_model: plumb_bob
+distortion_coefficients: {{rows: 1, cols: 5, data: [0, 0, 0, 0, 0]}}
+extrinsics: {{translation: [0.3, 0.0, 1.2], rpy: [0.0, 0.12, 0.0]}}
+"""
+
+
+@pytest.mark.parametrize("k", ["[320, 0, 0, 0, 320, 0, 313.5, 156.5, 1]",   # transposed (MATLAB)
+                               "[640, 0, 627, 0, 640, 313, 0, 0, 2]",         # homogeneous scale
+                               "[320, 0, 313.5, 5, 320, 156.5, 0, 0, 1]"])    # K[1][0] != 0
+def test_a_camera_matrix_not_laid_out_as_k_is_refused(tmp_path, k):
+    p = tmp_path / "camera.yaml"
+    p.write_text(CAMERA_YAML.format(k=k))
+    with pytest.raises(DriveLogError, match="row-major"):
+        read_camera(p)
+
+
+def test_a_row_major_k_with_skew_is_read(tmp_path):
+    p = tmp_path / "camera.yaml"
+    p.write_text(CAMERA_YAML.format(k="[320, 0.5, 313.5, 0, 320, 156.5, 0, 0, 1]"))
+    cam = read_camera(p)
+    assert cam.K[0, 2] == 313.5 and cam.K[1, 2] == 156.5 and cam.K[0, 1] == 0.5
+
+
+# truth.jsonl's direction and action names are the spec's (review fix)
+def _truth_row(action="left", direction="left"):
+    return {"t": 0.0, "image": "images/0.png", "action": action,
+            "affordances": [{"direction": direction, "visible": True, "u": 1.0, "v": 2.0, "distance_m": 3.0}]}
+
+
+@pytest.mark.parametrize("row,what", [(_truth_row(direction="Left"), "direction 'Left'"),
+                                      (_truth_row(direction="u-turn"), "direction 'u-turn'"),
+                                      (_truth_row(action="Left"), "'action'")])
+def test_unknown_direction_names_are_refused(tmp_path, row, what):
+    p = tmp_path / "truth.jsonl"
+    p.write_text(json.dumps(row) + "\n")
+    with pytest.raises(DriveLogError, match=what):
+        read_truth(p, 1)
+
+
+def test_spec_names_and_a_missing_action_are_read(tmp_path):
+    p = tmp_path / "truth.jsonl"
+    rows = [_truth_row(), _truth_row("straight", "straight"), {"affordances": []}]
+    p.write_text("".join(json.dumps(r) + "\n" for r in rows))
+    assert len(read_truth(p, 3)) == 3

@@ -114,3 +114,32 @@ def test_noise_free_drive_matches_the_spec_truth():
     assert wrong <= 0.01 * len(labels)
     assert np.percentile(px, 95) < 6.0 and np.median(px) < 1.5
     assert np.percentile(dist, 95) < 0.5
+
+
+# 'already on the turn' (distance 0) only for the turn whose centre is given (review fix)
+def _two_left_turns():
+    # samples every 0.25 m at 1 m/s along x; classes: left 0..9, straight 10..29, left 30..49
+    n = 80
+    t = np.arange(n) * 0.25
+    p = np.stack([np.arange(n) * 0.25, np.zeros(n), np.zeros(n)], axis=1)
+    cls = np.zeros(n, int)
+    cls[0:10] = 1
+    cls[30:50] = 1
+    return TrackLabels(t, p, cls, cls + 10)
+
+
+def test_frame_just_past_a_turn_with_the_next_turn_ahead_is_not_on_it():
+    tl = _two_left_turns()
+    t_f = tl.t[9] + 0.05  # nearer the first turn's last sample than the straight one after it
+    p_f = np.array([t_f, 0.0, 0.0])
+    lab, reason, detail = label_one(tl, CAM, t_f, p_f, yaw_to_quat(0.0), 15.0)
+    assert reason is None and lab["direction"] == "left"
+    assert detail["used"].min() >= 30  # the centre is the second turn's ...
+    assert lab["distance_m"] > 5.0  # ... so the distance is to it, not 0
+
+
+@pytest.mark.parametrize("t_f", [0.25 * 31 + 0.05, 0.25 * 30 - 0.05])
+def test_on_the_turn_or_at_its_first_sample_is_still_distance_0(t_f):
+    tl = _two_left_turns()
+    lab, _, _ = label_one(tl, CAM, t_f, np.array([t_f, 0.0, 0.0]), yaw_to_quat(0.0), 15.0)
+    assert lab["direction"] == "left" and lab["distance_m"] == 0.0

@@ -47,6 +47,16 @@ def test_image_folder_is_paced_at_fps_and_ends(tmp_path):
         src.read()
 
 
+def test_image_folder_frames_come_as_stored_whatever_their_exif_orientation(tmp_path):
+    Image = pytest.importorskip("PIL.Image")
+    (tmp_path / "f").mkdir()
+    exif = Image.Exif()
+    exif[0x0112] = 6  # "rotate 90 degrees clockwise to display": a phone's tag, not a camera's
+    Image.fromarray(np.full((32, 64, 3), 90, np.uint8)).save(tmp_path / "f" / "0000.jpg", exif=exif.tobytes())
+    src = ImageFolderSource(tmp_path / "f", Pacer(threading.Event()), fps=50.0, loop=False)
+    assert src.read()[0].shape == (32, 64, 3)  # the calibration's size, not (64, 32)
+
+
 def test_drive_log_paced_at_its_own_timestamps(tmp_path):
     drive = write_painted_drive(tmp_path / "d", [{}] * 4, fps=40.0, width=240, height=224)
     src = DriveLogSource(drive, Pacer(threading.Event()), fps=25.0, loop=True)

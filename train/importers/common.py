@@ -111,8 +111,11 @@ def increasing_mask(t_ns: np.ndarray) -> np.ndarray:
 
 
 def seconds(t_ns, origin_ns: int) -> np.ndarray:
-    """Integer nanoseconds -> float seconds after origin (precise: subtract before converting)."""
-    return (np.asarray(t_ns, dtype=np.int64) - np.int64(origin_ns)) / 1e9
+    """Integer nanoseconds -> float seconds after origin, on whole microseconds (what a drive log
+    stores).  Rounded in integers (half up) before converting: rounding the float when writing
+    '%.6f' breaks ties either way, so 3,077,859,500 and 3,077,860,500 ns both printed 3.077860."""
+    us = (np.asarray(t_ns, dtype=np.int64) - np.int64(origin_ns) + 500) // 1000
+    return us / 1e6
 
 
 def overlap_mask(frame_ns: np.ndarray, pose_ns: np.ndarray, what: str) -> np.ndarray:

@@ -75,7 +75,10 @@ def label_one(track: TrackLabels, camera, t_f, p_f, q_f, max_distance: float):
         centre = uv[ok].mean(axis=0)
         nearest = int(np.argmin(np.linalg.norm(uv[ok] - centre, axis=1)))
         j_now = j0 if j0 == 0 or abs(track.t[j0] - t_f) <= abs(track.t[j0 - 1] - t_f) else j0 - 1
-        dist = 0.0 if cls[j_now] == c else float(dseg[ok][nearest])
+        # on the turn only when the frame's own sample is in the run that starts at k (not at the
+        # end of an earlier turn of the same class, with this one still ahead)
+        on_turn = bool(np.all(cls[min(j_now, k):k + 1] == c))
+        dist = 0.0 if on_turn else float(dseg[ok][nearest])
         detail["used"] = seg[ok]
         return ({"direction": CLASSES[c], "u": float(centre[0]), "v": float(centre[1]),
                  "distance_m": dist, "state": int(track.state[k])}, None, detail)
