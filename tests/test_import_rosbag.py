@@ -20,7 +20,7 @@ from runtime.drivelog import read_drive
 from tracenet.cli import main
 from train.importers.common import ImporterError
 from train.importers.ros_images import image_to_bgr
-from train.importers.rosbag import import_rosbag
+from train.importers.rosbag import import_rosbag, looks_rectified
 
 TS = get_typestore(Stores.ROS2_HUMBLE)
 T = TS.types
@@ -340,6 +340,15 @@ def test_rectified_topic_uses_projection_matrix(tmp_path):
     write_bag(tmp_path / "rect", info_kwargs=kw, image_topic="/camera/image_rect")
     rect = import_rosbag(tmp_path / "rect", tmp_path / "d_rect", progress=False)
     assert np.allclose(rect.camera.K, np.array(p).reshape(3, 4)[:, :3]) and not rect.camera.dist.any()
+
+
+@pytest.mark.parametrize("topic, rect", [("/camera/image_rect", True), ("/camera/image_rect_color", True),
+                                         ("/stereo/left/rect/image", True), ("/zed/left/image_rectified", True),
+                                         ("/camera/image_raw", False), ("/camera/image_corrected", False),
+                                         ("/direct_cam/image", False), ("/camera/color/image_raw", False)])
+def test_rectified_is_guessed_from_whole_words_of_the_topic(topic, rect):
+    # 'rect' inside a word (corrected, direct) used to pass as rectified: P and no distortion on raw images
+    assert looks_rectified(topic) is rect
 
 
 def test_a_frame_restamped_under_a_microsecond_later_is_dropped(tmp_path, monkeypatch, capsys):

@@ -17,6 +17,7 @@ Frames of reference
 """
 from __future__ import annotations
 
+import re
 from contextlib import closing
 from pathlib import Path
 
@@ -138,6 +139,13 @@ def messages(reader, topic_names, progress: bool, desc: str):
 
 
 # --- calibration --------------------------------------------------------------------------
+def looks_rectified(topic: str) -> bool:
+    """image_proc's names: /camera/image_rect, image_rect_color, /stereo/left/rect/image, ...; a
+    whole word 'rect' or 'rectified' between '/' and '_', not any 'rect' inside a word
+    (/camera/image_corrected is not rectified)."""
+    return any(word in ("rect", "rectified") for word in re.split(r"[/_]", topic.lower()))
+
+
 def intrinsics_from_info(info, width: int, height: int, rectified: bool, topic: str):
     """(K, dist) for images of width x height from a CameraInfo message."""
     if (info.width, info.height) != (width, height) and info.width and info.height:
@@ -356,7 +364,7 @@ def import_rosbag(bag, out, image_topic=None, camera_info_topic=None, odom_topic
         if not tf_frames:
             odom_topic = pick_topic(topics, odom_topic, (ODOMETRY,), "odometry", "--odom-topic", required=False)
         if rectified is None:
-            rectified = "rect" in image_topic.split("/")[-1] or "/image_rect" in image_topic
+            rectified = looks_rectified(image_topic)
             if rectified and info_topic:
                 note(f"note: {image_topic} looks rectified: using camera_info's P, no distortion "
                      f"(--no-rectified to use K and D)")
