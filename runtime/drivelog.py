@@ -10,7 +10,7 @@ from __future__ import annotations
 import json
 import math
 from dataclasses import dataclass, field
-from pathlib import Path
+from pathlib import Path, PurePosixPath, PureWindowsPath
 
 import numpy as np
 import yaml
@@ -142,6 +142,10 @@ def read_image_list(path):
         if len(parts) != 2:
             raise DriveLogError(path, "expected 'timestamp path'", n)
         (t,) = _floats(path, n, parts[:1], 1, "timestamp")
+        rel = PurePosixPath(parts[1])
+        if rel.is_absolute() or ".." in rel.parts or PureWindowsPath(parts[1]).drive:
+            # the spec: relative to the drive folder, so that a log moves (or is copied) whole
+            raise DriveLogError(path, f"image path '{parts[1]}' must be relative to the drive folder, inside it", n)
         times.append(t)
         rels.append(parts[1])
         lines.append(n)
@@ -158,7 +162,7 @@ def _get(d, key, path, kind=None):
         if not isinstance(cur, dict) or part not in cur:
             raise DriveLogError(path, f"missing key '{key}'")
         cur = cur[part]
-    if kind is not None and not isinstance(cur, kind):
+    if kind is not None and (not isinstance(cur, kind) or (kind is int and isinstance(cur, bool))):  # YAML true is an int
         raise DriveLogError(path, f"key '{key}' is malformed (expected {getattr(kind, '__name__', kind)})")
     return cur
 

@@ -74,6 +74,11 @@ def _corrupt_line(path, lineno, text):
     path.write_text("\n".join(lines) + "\n")
 
 
+def _repath_line(root, lineno, rel):
+    t = (root / "images.txt").read_text().splitlines()[lineno - 1].split()[0]
+    _corrupt_line(root / "images.txt", lineno, f"{t} {rel}")
+
+
 CASES = {
     "missing poses": (lambda r: (r / "poses.txt").unlink(), "poses.txt: missing file"),
     "duplicate timestamp": (lambda r: _corrupt_line(r / "poses.txt", 3, (r / "poses.txt").read_text().splitlines()[1]),
@@ -118,6 +123,12 @@ CASES = {
     "truth order": (lambda r: _corrupt_line(r / "truth.jsonl", 4, '{"image": "images/000001.png", "affordances": []}'),
                     "truth.jsonl:4: 'image' is 'images/000001.png', but frame 3 of images.txt is 'images/000003.png'"),
     "too few fields": (lambda r: _corrupt_line(r / "poses.txt", 5, "0.5 1 2 3"), "poses.txt:5: expected 8 fields"),
+    "image path absolute": (lambda r: _repath_line(r, 3, str(r / "images" / "000001.png")),
+                            "/images/000001.png' must be relative to the drive folder, inside it"),
+    "image path outside": (lambda r: _repath_line(r, 3, "../d/images/000001.png"),
+                           "images.txt:3: image path '../d/images/000001.png' must be relative"),
+    "yaml width a boolean": (lambda r: _edit_yaml(r, "image_width", True),
+                             "camera.yaml: key 'image_width' is malformed (expected int)"),
 }
 
 

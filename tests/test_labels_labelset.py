@@ -93,6 +93,9 @@ def test_bad_files_name_file_and_line(tmp_path):
         (good + json.dumps(label(2)) + "\n", r"labels.jsonl:3: frame 2 is not after frame 3"),
         (good + json.dumps(label(5, u=float("nan"))).replace("NaN", "NaN") + "\n", r"labels.jsonl:3: 'u' must be a finite"),
         (good + "{oops\n", r"labels.jsonl:3: invalid JSON"),
+        (good + json.dumps(label(5, u=True)) + "\n", r"labels.jsonl:3: 'u' must be a finite"),   # JSON true
+        (good + json.dumps(label(5)).replace('"frame": 5', '"frame": true') + "\n",
+         r"labels.jsonl:3: 'frame' must be a non-negative integer"),
     ]
     for text, msg in cases:
         lab_file.write_text(text)

@@ -110,6 +110,11 @@ def read_index(index_path) -> dict:
     return index
 
 
+def _number(x) -> bool:
+    """A finite JSON number (not true / false, which Python counts as ints)."""
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+
 def _check_label(lab, path, n):
     if not isinstance(lab, dict):
         raise LabelFileError(path, "expected a JSON object", n)
@@ -119,9 +124,9 @@ def _check_label(lab, path, n):
     if lab["direction"] not in CLASSES:
         raise LabelFileError(path, f"direction '{lab['direction']}' is not one of {', '.join(CLASSES)}", n)
     for key in ("t", "u", "v", "distance_m"):
-        if not isinstance(lab[key], (int, float)) or not math.isfinite(lab[key]):
+        if not _number(lab[key]):
             raise LabelFileError(path, f"'{key}' must be a finite number", n)
-    if not isinstance(lab["frame"], int) or lab["frame"] < 0:
+    if not isinstance(lab["frame"], int) or isinstance(lab["frame"], bool) or lab["frame"] < 0:  # true is an int
         raise LabelFileError(path, "'frame' must be a non-negative integer", n)
     extra = lab.get("extra", [])
     if not isinstance(extra, list):
@@ -131,7 +136,7 @@ def _check_label(lab, path, n):
             raise LabelFileError(path, f"extra[{j}]: 'direction' must be one of {', '.join(CLASSES)} "
                                        "other than the label's own", n)
         for key in ("u", "v", "distance_m"):
-            if not isinstance(e.get(key), (int, float)) or not math.isfinite(e[key]):
+            if not _number(e.get(key)):
                 raise LabelFileError(path, f"extra[{j}]: '{key}' must be a finite number", n)
     absent = lab.get("absent", [])
     taken = {lab["direction"], *(e["direction"] for e in extra)}
