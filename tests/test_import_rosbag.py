@@ -497,3 +497,24 @@ def test_cli(tmp_path, capsys):
     assert "pass --force" in capsys.readouterr().err
     assert main(args + ["--base-to-camera=0.3,0,1.2,0,0.12,0", "--force", "--image-format", "png"]) == 0
     assert read_drive(out).frame_paths[0] == "images/000000.png"
+
+
+def test_a_republished_tf_static_replaces_the_earlier_one_whatever_its_stamp():
+    """tf2 semantics: a later /tf_static message for a frame overrides it. A driver that re-latches
+    a corrected extrinsic with the same (or an older) stamp used to keep the first value."""
+    from types import SimpleNamespace as NS
+
+    from train.importers.ros_tf import TfBuffer
+
+    def msg(x, sec):
+        return NS(transforms=[NS(header=NS(frame_id="base_link", stamp=NS(sec=sec, nanosec=0)),
+                                 child_frame_id="camera_link",
+                                 transform=NS(translation=NS(x=x, y=0.0, z=1.2),
+                                              rotation=NS(x=0.0, y=0.0, z=0.0, w=1.0)))])
+
+    tf = TfBuffer()
+    for x, sec in ((1.0, 5), (2.0, 5), (3.0, 4)):   # same stamp, then an older one
+        tf.add(msg(x, sec), static=True, where="/tf_static")
+    tf.freeze(0)
+    p, _, valid = tf.lookup("base_link", "camera_link", [0, 10 ** 9, 10 ** 10])
+    assert valid.all() and np.allclose(p[:, 0], 3.0)

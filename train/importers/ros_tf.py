@@ -30,6 +30,8 @@ class Edge:
     series: Poses | None = None
 
     def freeze(self, origin_ns: int):
+        if self.static:  # tf2: a later /tf_static message replaces the transform, whatever its stamp
+            self.t_ns, self.p, self.q = self.t_ns[-1:], self.p[-1:], self.q[-1:]
         t = np.array(self.t_ns, dtype=np.int64)
         order = np.argsort(t, kind="stable")
         t, p, q = t[order], np.array(self.p)[order], np.array(self.q)[order]
