@@ -4,6 +4,7 @@ import math
 import numpy as np
 import pytest
 
+from runtime.camera import yaw_to_quat
 from train.sim.campus import default_camera
 from train.sim.handbuilt import plan_run, run_truth, world_from_graph
 from train.sim.truth import MAX_DIST
@@ -169,3 +170,38 @@ def test_dead_end_leaves_no_direction():
             assert row["affordances"] == []
         elif left_m > MAX_DIST + 1.0:
             assert directions(row) == ["straight"]
+
+
+# One entry per direction must not hide a turn the camera shows behind an invisible one (review fix):
+# at the end of the run's own left arc its last poses are below the image, while the next left
+# branch is in view; the spec lists a direction invisible only when nothing of it is in the image.
+def _left_projects(m, p, yaw):
+    near = m.arc[np.linalg.norm(m.arc - p, axis=1) <= MAX_DIST]
+    if not len(near):
+        return False
+    _, ok = CAM.project_world(np.column_stack([near, np.zeros(len(near))]), np.r_[p, 0.0], yaw_to_quat(yaw))
+    return bool(ok.any())
+
+
+def test_a_left_in_view_is_not_listed_invisible_behind_the_own_arc():
+    nodes = {0: (0, -70), 1: (0, 0), 2: (-20, 0), 3: (-80, 0), 4: (-20, -50), 5: (50, 0)}
+    world = world_from_graph(nodes, [(0, 1, 6.0), (1, 2, 6.0), (2, 3, 6.0), (2, 4, 6.0), (1, 5, 6.0)])
+    g = world.graph
+    plan = plan_run(world, [0, 1, 2, 3], end_offset=20.0, wander=0.0)
+    rows = run_truth(world, plan)
+    own = plan.route.maneuvers[0]
+    nxt_left = g.maneuver(1, 2, 4)
+    assert own.m.kind == "left" and nxt_left.kind == "left"
+    checked = 0
+    for i, row in enumerate(rows):
+        lefts = [a for a in row["affordances"] if a["direction"] == "left"]
+        if not lefts:
+            continue
+        p, yaw = plan.frame_xy[i], float(plan.frame_yaw[i])
+        on_own_arc = own.s_start <= plan.frame_s[i] <= own.s_end
+        listed_next = np.linalg.norm(nxt_left.start - p) <= MAX_DIST   # its arc starts in reach
+        if on_own_arc and listed_next and _left_projects(nxt_left, p, yaw) and not _left_projects(own.m, p, yaw):
+            checked += 1
+            assert lefts[0]["visible"], f"frame {i}: a left branch is in view but left is listed invisible"
+            assert lefts[0]["distance_m"] > 0.0   # the branch in view, not the own arc
+    assert checked > 3

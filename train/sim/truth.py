@@ -147,11 +147,12 @@ def frame_truth(route: RoutePath, s: float, p_xy, yaw: float, camera, max_dist: 
         if st is not None:
             entries.append(st)
 
-    # one entry per direction (the nearest), in class order
+    # one entry per direction, in class order: the nearest one that projects into the image, else
+    # the nearest (the spec: visible false only where *nothing* of the direction is in the image)
     best = {}
     for e in entries:
         k = e["direction"]
-        if k not in best or e["distance_m"] < best[k]["distance_m"]:
+        if k not in best or (not e["visible"], e["distance_m"]) < (not best[k]["visible"], best[k]["distance_m"]):
             best[k] = e
     affordances = [best[k] for k in CLASSES if k in best]
     return demonstrated_action(route, s, p_xy, max_dist), affordances
