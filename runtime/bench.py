@@ -119,12 +119,15 @@ class NotifyListener:
                 return
             self.messages.append((time.monotonic(), data.decode(errors="replace")))
 
-    def wait_for(self, text, timeout):
+    def wait_for(self, text, timeout, proc=None):
+        """The time `text` arrived, or None after `timeout` s or as soon as `proc` has exited."""
         end = time.monotonic() + timeout
         while time.monotonic() < end:
             for t, m in list(self.messages):
                 if text in m.split("\n"):
                     return t
+            if proc is not None and proc.poll() is not None:
+                return None
             time.sleep(0.01)
         return None
 
@@ -258,7 +261,13 @@ def run_bench(opts: BenchOptions) -> dict:
                                   cwd=str(Path(__file__).resolve().parents[1]))
         procs.append(daemon)
         sampler = ProcSampler(daemon.pid, opts.sample_s)
-        t_ready = notify.wait_for("READY=1", 120)
+        t_ready = notify.wait_for("READY=1", 120, daemon)
+        if t_ready is None and daemon.poll() is not None:  # it failed at start: say why, now
+            daemon_log.flush()
+            lines = (out / "daemon.log").read_text(errors="replace").strip().splitlines()
+            why = next((ln for ln in reversed(lines) if ln.startswith("error: ")), lines[-1] if lines else "no output")
+            raise TraceNetError(f"the daemon exited before READY=1 (status {daemon.returncode}): "
+                                f"{why.removeprefix('error: ')}; see {out / 'daemon.log'}")
         if t_ready is None:
             raise TraceNetError(f"the daemon did not report READY=1 in 120 s; see {out / 'daemon.log'}")
         _log(f"daemon ready after {t_ready - t_start:.2f} s; running {opts.seconds:g} s at {fps:.1f} fps")

@@ -81,11 +81,21 @@ def _data_lines(path: Path):
     """(line number, stripped text) for every non-blank, non-comment line."""
     if not path.is_file():
         raise DriveLogError(path, "missing file")
-    with open(path) as f:
-        for n, raw in enumerate(f, start=1):
-            s = raw.strip()
-            if s and not s.startswith("#"):
-                yield n, s
+    try:
+        with open(path) as f:
+            for n, raw in enumerate(f, start=1):
+                s = raw.strip()
+                if s and not s.startswith("#"):
+                    yield n, s
+    except UnicodeDecodeError:  # a binary file under a text file's name
+        raise DriveLogError(path, "not UTF-8 text: not a text file?") from None
+
+
+def _read_text(path: Path) -> str:
+    try:
+        return path.read_text()
+    except UnicodeDecodeError as e:
+        raise DriveLogError(path, f"not UTF-8 text (byte {e.start}): not a text file?") from None
 
 
 def _floats(path, n, fields, expected, what):
@@ -184,7 +194,7 @@ def read_camera(path) -> Camera:
     if not path.is_file():
         raise DriveLogError(path, "missing file")
     try:
-        d = yaml.safe_load(path.read_text())
+        d = yaml.safe_load(_read_text(path))
     except yaml.YAMLError as e:
         line = getattr(getattr(e, "problem_mark", None), "line", None)
         raise DriveLogError(path, f"invalid YAML: {getattr(e, 'problem', e)}",
@@ -328,7 +338,7 @@ def read_drive(root, check_images: bool = False) -> DriveLog:
     meta = {}
     if (root / "meta.yaml").exists():
         try:
-            meta = yaml.safe_load((root / "meta.yaml").read_text()) or {}
+            meta = yaml.safe_load(_read_text(root / "meta.yaml")) or {}
         except yaml.YAMLError as e:
             raise DriveLogError(root / "meta.yaml", f"invalid YAML: {e}") from None
         if not isinstance(meta, dict):  # the spec's "free-form description": a note, a list

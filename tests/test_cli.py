@@ -4,7 +4,7 @@ import sys
 
 import pytest
 
-from tracenet.cli import _available_commands, main
+from tracenet.cli import _available_commands, build_parser, main
 
 COMMANDS = [name for name, _ in _available_commands()]
 
@@ -34,3 +34,46 @@ def test_a_usage_mistake_is_one_error_line(argv, says):
     assert r.returncode == 2 and r.stdout == ""
     assert len(r.stderr.splitlines()) == 1 and r.stderr.startswith("error: ") and says in r.stderr, r.stderr
     assert "--help)" in r.stderr
+
+
+@pytest.mark.parametrize("argv, says", [
+    (["label", "d", "--out", "o", "--window", "0"], "--window must be positive"),
+    (["label", "d", "--out", "o", "--window", "-1"], "--window must be positive"),
+    (["label", "d", "--out", "o", "--straight-below", "-0.1"], "--straight-below must be positive"),
+    (["label", "d", "--out", "o", "--min-turn-deg", "-5"], "--min-turn-deg must be 0 or more"),
+    (["label", "d", "--out", "o", "--overlays", "-1"], "--overlays must be 0 (none) or more"),
+    (["train", "l", "--out", "o", "--threads", "-1"], "--threads must be 0"),
+    (["train", "l", "--out", "o", "--straight-keep", "-1"], "--straight-keep is a fraction"),
+    (["train", "l", "--out", "o", "--straight-keep", "2"], "--straight-keep is a fraction"),
+    (["train", "l", "--out", "o", "--freeze-blocks", "-1"], "--freeze-blocks must be 0 or more"),
+    (["evaluate", "m.onnx", "d", "--out", "o", "--threads", "-1"], "--threads must be 0"),
+    (["evaluate", "m.onnx", "d", "--out", "o", "--threshold", "-1"], "--threshold is a probability, in (0, 1)"),
+    (["evaluate", "m.onnx", "d", "--out", "o", "--threshold", "0"], "--threshold is a probability"),
+    (["evaluate", "m.onnx", "d", "--out", "o", "--threshold", "2"], "--threshold is a probability"),
+    (["run", "--config", "c.toml", "--max-frames", "0"], "--max-frames must be at least 1"),
+    (["run", "--config", "c.toml", "--duration", "-2"], "--duration must be positive"),
+    (["show", "d", "--out", "o", "--mp4", "--fps", "0"], "--fps must be positive"),
+])
+def test_a_meaningless_number_is_refused_naming_the_option_before_any_work(argv, says, tmp_path, monkeypatch,
+                                                                            capsys):
+    # These used to run: --window clamped, --straight-below -0.1 turned straight into 'right',
+    # a threshold of -1 scored 33 %, --max-frames 0 started the daemon; or ended in numpy's or
+    # torch's words ("a bug: ..."). Nothing named here exists: the check comes first.
+    monkeypatch.chdir(tmp_path)
+    assert main(argv) == 1
+    err = capsys.readouterr().err
+    assert len(err.splitlines()) == 1 and err.startswith(f"error: {says}"), err
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("argv", [["sim", "--out", "o", "--small"], ["label", "d", "--out", "o"],
+                                  ["train", "l", "--out", "o"], ["demo", "--out", "o", "--small"]])
+def test_a_negative_seed_is_a_usage_mistake_naming_seed(argv, tmp_path, monkeypatch, capsys):
+    # numpy's "expected non-negative integer" named no option; `tracenet demo` called it a bug
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit) as e:
+        main([*argv, "--seed", "-1"])
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and "argument --seed: expected an integer >= 0, got '-1'" in err
+    assert list(tmp_path.iterdir()) == []
+    assert build_parser().parse_args([*argv, "--seed", "7"]).seed == 7

@@ -3,6 +3,7 @@ their command changes, when an upstream stage was redone, or with --fresh; a fai
 the run with its log's last line."""
 import pytest
 
+from runtime.errors import TraceNetError
 from tests.drive_factory import make_drive
 from tracenet.demo import Stage, run_stages
 
@@ -29,8 +30,9 @@ def test_stages_run_then_skip_then_redo(tmp_path, capsys):
 def test_failing_stage_stops_with_its_error(tmp_path):
     out = tmp_path / "out"
     bad = [Stage("check", ["check", str(tmp_path / "nope")], [tmp_path / "never"])]
-    with pytest.raises(RuntimeError, match=r"stage 'check' failed \(exit 1\): error: .*nope"):
+    with pytest.raises(RuntimeError, match=r"stage 'check' failed \(exit 1\): error: .*nope") as e:
         run_stages(out, bad)
+    assert isinstance(e.value, TraceNetError)  # the CLI prints it as an error, not "(a bug: ...)"
     assert not (out / ".stages" / "check.json").exists()
 
 

@@ -182,6 +182,7 @@ def test_install_service_refuses_a_bad_model(tmp_path):
                         "--venv", sys.prefix, "--model", str(bad)], cwd=REPO, capture_output=True, text=True,
                        timeout=120)
     assert r.returncode == 1 and r.stderr.startswith("error: ") and "not a loadable ONNX model" in r.stderr
+    assert not (tmp_path / "r").exists() or not any((tmp_path / "r").rglob("*"))  # checked before the venv step
 
 
 @needs_systemd
@@ -263,6 +264,23 @@ def test_install_service_new_model_updates_the_kept_pin(tmp_path):
     _install(tmp_path, "--model", str(second))
     assert "# edited on the robot" in conf.read_text()
     assert load_config(conf).model.sha256 == sha256_file(second)
+    # another valid TOML spelling of the pin (the old pattern knew only 'sha256 = "..."', said
+    # "pin updated" and left the old one, so the daemon refused the new model)
+    conf.write_text(conf.read_text().replace(f'sha256 = "{sha256_file(second)}"', f"  sha256='{sha256_file(second)}'"))
+    _install(tmp_path, "--model", str(first))
+    assert load_config(conf).model.sha256 == sha256_file(first)
+
+
+def test_install_service_does_not_claim_a_pin_a_kept_config_lacks(tmp_path):
+    root = tmp_path / "root"
+    conf = root / "etc/tracenet/runtime.toml"
+    conf.parent.mkdir(parents=True)
+    conf.write_text('[model]\npath = "/var/lib/tracenet/model.onnx"\n')
+    r = subprocess.run([sys.executable, "-m", "tracenet.cli", "install-service", "--root", str(root), "--venv",
+                        sys.prefix, "--model", str(save_model(tmp_path / "m.onnx", height=256, width=384))],
+                       cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert "pin updated" not in r.stdout and "no [model] sha256 pin" in r.stdout
 
 
 def test_install_service_warns_when_protecthome_hides_the_python(tmp_path):

@@ -16,7 +16,13 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from runtime.errors import TraceNetError
 from runtime.files import atomic_write_text
+
+
+class StageFailed(TraceNetError, RuntimeError):
+    """A stage's own command failed (its last line says why: bad input, a full disk, ...); the
+    CLI prints it as an error, not as a bug in the demo."""
 
 
 @dataclass
@@ -104,10 +110,10 @@ def run_stages(out: Path, stages, fresh: bool = False, python=sys.executable) ->
         st.seconds = time.time() - t0
         if rc != 0:
             tail = st.log.read_text().strip().splitlines()[-1:] or ["(no output)"]
-            raise RuntimeError(f"stage '{st.name}' failed (exit {rc}): {tail[0]} — full log: {st.log}")
+            raise StageFailed(f"stage '{st.name}' failed (exit {rc}): {tail[0]} — full log: {st.log}")
         missing = [str(p) for p in st.outputs if not Path(p).exists()]
         if missing:
-            raise RuntimeError(f"stage '{st.name}' did not write {', '.join(missing)}")
+            raise StageFailed(f"stage '{st.name}' did not write {', '.join(missing)}")
         stamp.parent.mkdir(parents=True, exist_ok=True)
         atomic_write_text(stamp, json.dumps({"args": st.args, "seconds": st.seconds, "finished": time.time()}))
         upstream_redone = True

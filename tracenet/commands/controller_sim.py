@@ -37,6 +37,20 @@ def _write_atomic(path, text):
     os.replace(tmp, path)
 
 
+def _check_output(option, path):
+    """An output file's place, checked before the bus opens: not a folder, in a folder that exists
+    (found only at the end of the run, these used to leave FILE.partial behind)."""
+    import os
+
+    if path is None:
+        return
+    if os.path.isdir(path):
+        raise ValueError(f"{option} {path}: is a folder; give a file name")
+    folder = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(folder):
+        raise ValueError(f"{option} {path}: no folder {folder} to write it in")
+
+
 def run(args) -> int:
     import json
     import os
@@ -48,16 +62,19 @@ def run(args) -> int:
 
     if args.duration is not None and args.duration <= 0:
         raise ValueError(f"--duration must be positive, got {args.duration}")
+    for option, path in (("--log", args.log), ("--candump", args.candump), ("--summary-json", args.summary_json)):
+        _check_output(option, path)
     import can
 
     bus = open_bus(interface=args.interface, channel=args.channel, bitrate=args.bitrate,
                    config_context=args.can_context)
-    recorder = can.Logger(f"{args.candump}.partial.log") if args.candump else None
+    recorder = log = None
     stop = threading.Event()
     previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())
     log_tmp = f"{args.log}.partial" if args.log else None
-    log = open(log_tmp, "w") if log_tmp else None
     try:
+        recorder = can.Logger(f"{args.candump}.partial.log") if args.candump else None
+        log = open(log_tmp, "w") if log_tmp else None
         ctl = DriveController(bus, intent=args.intent, log=log, echo=None if args.quiet else print, recorder=recorder)
         print(f"controller-sim on {bus.channel_info}, intent {args.intent}"
               + (f", for {args.duration:g} s" if args.duration else ", Ctrl-C to stop"), flush=True)

@@ -1,4 +1,6 @@
 """tracenet demo --out runs/demo: world -> labels -> training -> export -> evaluation -> CAN bench -> report."""
+from tracenet.commands import seed_int
+
 HELP = "run the main job end to end on the synthetic campus and write a report"
 DESCRIPTION = ("Build the synthetic campus, infer partial labels from the demonstration drives, train TraceNet "
                "(light backbone), export and verify the ONNX model, evaluate on a held-out demonstration drive "
@@ -10,7 +12,7 @@ def add_arguments(p):
     p.add_argument("--out", default="runs/demo", help="output folder (default: %(default)s)")
     p.add_argument("--small", action="store_true", help="a small world and a short training (about 5 minutes)")
     p.add_argument("--fresh", action="store_true", help="redo every stage")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=seed_int, default=0, help="seed of the world, labels and training (default 0)")
 
 
 def run(args) -> int:

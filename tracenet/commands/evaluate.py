@@ -10,15 +10,21 @@ def add_arguments(p):
     p.add_argument("--out", default="runs/evaluate", help="output folder (default: %(default)s)")
     p.add_argument("--every", type=int, default=1, help="score every N-th frame")
     p.add_argument("--threshold", type=finite_float, default=None, help="existence threshold (default: the model's, 0.9)")
-    p.add_argument("--threads", type=int, default=0)
+    p.add_argument("--threads", type=int, default=0,
+                   help="torch / ONNX Runtime threads (default 0: torch's choice, 1 for ONNX Runtime)")
     p.add_argument("--quiet", action="store_true")
 
 
 def run(args) -> int:
     from train.evaluate import evaluate, render_markdown
 
+    if args.threshold is not None and not 0.0 < args.threshold < 1.0:
+        raise ValueError(f"--threshold is a probability, in (0, 1), got {args.threshold:g} "
+                         "(leave it out for the model's own)")
     if args.every < 1:
         raise ValueError("--every must be at least 1")
+    if args.threads < 0:
+        raise ValueError(f"--threads must be 0 (the default: torch's choice, 1 for ONNX Runtime) or more, got {args.threads}")
     results = evaluate(args.model, args.drives, args.out, every=args.every, threshold=args.threshold,
                        threads=args.threads, progress=not args.quiet)
     print(render_markdown(results))

@@ -82,6 +82,11 @@ def run(args) -> int:
         os.chmod(dest, mode)
         written.append(dest)
 
+    if args.model:  # refuse a model the daemon would refuse, before a venv is made or linked
+        from runtime.inference import ModelSession
+
+        ModelSession(args.model, warmup_runs=1)
+
     # 1. the virtual environment
     venv = _stage(root, f"{prefix}/venv")
     if args.venv:
@@ -106,9 +111,8 @@ def run(args) -> int:
     config_path = _stage(root, f"{confdir}/runtime.toml")
     text = (units / "runtime.toml").read_text()
     if args.model:
-        from runtime.inference import ModelSession, sha256_file
+        from runtime.inference import sha256_file
 
-        ModelSession(args.model, warmup_runs=1)  # refuse to install a model the daemon would refuse
         dest = _stage(root, "/var/lib/tracenet/model.onnx")
         dest.parent.mkdir(parents=True, exist_ok=True)
         from runtime.files import atomic_path
@@ -120,11 +124,16 @@ def run(args) -> int:
         text = re.sub(r'(?m)^sha256 = ""', pin, text, count=1)
     if config_path.exists() and not args.force:
         if args.model:  # the kept config must pin the model just installed, or the daemon refuses it
-            kept = re.sub(r'(?m)^sha256 = "[^"]*"', pin, config_path.read_text(), count=1)
-            from runtime.files import atomic_write_text
+            # any TOML spelling of the key (sha256="..", '..', indented, spaces around '=')
+            kept, n = re.subn(r'''(?m)^[ \t]*sha256[ \t]*=[ \t]*("[^"\n]*"|'[^'\n]*')''', pin, config_path.read_text(), count=1)
+            if n:
+                from runtime.files import atomic_write_text
 
-            atomic_write_text(config_path, kept)
-            print(f"config: {config_path} kept, its [model] sha256 pin updated to the new model")
+                atomic_write_text(config_path, kept)
+                print(f"config: {config_path} kept, its [model] sha256 pin updated to the new model")
+            else:
+                print(f"config: {config_path} kept; it has no [model] sha256 pin, so none was set "
+                      f"(add {pin} under [model] to pin the new model)")
         else:
             print(f"config: {config_path} kept (--force overwrites it)")
     else:

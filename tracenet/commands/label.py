@@ -4,7 +4,7 @@ Angular speed (or curvature) per drive, spatial synchronisation of all drives by
 heading, a sticky HDP-HMM segmentation of the synchronised statistic, states -> straight / left /
 right, and each frame labelled from its drive's future poses within --max-distance (docs/labels.md).
 """
-from tracenet.commands import finite_float
+from tracenet.commands import finite_float, seed_int
 
 HELP = "infer partial affordance labels from drives (sticky HDP-HMM segmentation)"
 DESCRIPTION = __doc__.split("\n\n", 1)[1].strip()
@@ -17,7 +17,7 @@ def add_arguments(p):
     p.add_argument("--feature", choices=("angular_speed", "curvature"), default="angular_speed",
                    help="segmentation feature: angular speed dtheta/dt or curvature dtheta/ds (default angular_speed)")
     p.add_argument("--states", type=int, default=10, metavar="L", help="HDP-HMM truncation level (default 10)")
-    p.add_argument("--seed", type=int, default=0, help="sampler seed (default 0)")
+    p.add_argument("--seed", type=seed_int, default=0, help="sampler seed (default 0)")
     p.add_argument("--sweeps", type=int, default=200, help="Gibbs sweeps (default 200)")
     p.add_argument("--burn-in", type=int, default=None, help="sweeps before samples are kept (default: half)")
     p.add_argument("--kappa", type=finite_float, default=50.0, help="stickiness (default 50)")
@@ -77,6 +77,14 @@ def run(args) -> int:
         raise ValueError(f"--burn-in must be in [0, --sweeps), got {burn}")
     if args.cross_drive_radius <= 0:
         raise ValueError(f"--cross-drive-radius must be positive, got {args.cross_drive_radius}")
+    if args.window <= 0:
+        raise ValueError(f"--window must be positive (metres of travel), got {args.window}")
+    if args.straight_below is not None and args.straight_below <= 0:
+        raise ValueError(f"--straight-below must be positive, got {args.straight_below}")
+    if args.min_turn_deg < 0:
+        raise ValueError(f"--min-turn-deg must be 0 or more, got {args.min_turn_deg}")
+    if args.overlays < 0:
+        raise ValueError(f"--overlays must be 0 (none) or more, got {args.overlays}")
     if args.absent_consensus == 1 or args.absent_consensus < 0:
         raise ValueError(f"--absent-consensus must be 0 (off) or at least 2 drives, got {args.absent_consensus}")
     if args.absent_straight_after_deg and (args.absent_straight_after_deg < 0 or args.absent_on_turn != "opposite"):

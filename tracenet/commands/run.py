@@ -21,6 +21,10 @@ def run(args) -> int:
 
     from runtime.config import load_config
 
+    if args.max_frames is not None and args.max_frames < 1:
+        raise ValueError(f"--max-frames must be at least 1, got {args.max_frames}")
+    if args.duration is not None and args.duration <= 0:
+        raise ValueError(f"--duration must be positive, got {args.duration:g}")
     cfg = load_config(args.config)
     if args.stats:
         cfg = replace(cfg, debug=replace(cfg.debug, stats_path=args.stats))

@@ -28,8 +28,13 @@ def read_labels(path, n_frames):
 
     from runtime.errors import TraceNetError
 
-    with open(path) as f:
-        first = next((ln for ln in f if ln.strip()), "")
+    try:
+        with open(path) as f:
+            first = next((ln for ln in f if ln.strip()), "")
+            for _ in f:  # the whole file decodes (a binary file is named, not a codec error)
+                pass
+    except UnicodeDecodeError as e:
+        raise TraceNetError(f"{path}: not UTF-8 text (byte {e.start}): not a JSONL file?") from None
     try:
         flat = "frame" in json.loads(first) and "direction" in json.loads(first)
     except (json.JSONDecodeError, TypeError):
@@ -72,6 +77,8 @@ def run(args) -> int:
 
     if args.every < 1:
         raise ValueError("--every must be at least 1")
+    if args.mp4 and args.fps <= 0:
+        raise ValueError(f"--fps must be positive, got {args.fps:g}")
     drive = read_drive(args.drive)
     labels = read_labels(args.labels, len(drive)) if args.labels else None
     out = Path(args.out)
@@ -109,10 +116,13 @@ def run(args) -> int:
             count += 1
             if count % 100 == 0:
                 print(f"  {count} frames drawn", flush=True)
-    finally:
+    except BaseException:  # no half-written video left behind, under either name
         if writer is not None:
             writer.release()
+        tmp_mp4.unlink(missing_ok=True)
+        raise
     if writer is not None:
+        writer.release()
         os.replace(tmp_mp4, mp4)
     print(f"wrote {count} frames to {out}" + (f" and {mp4}" if writer is not None else ""))
     return 0

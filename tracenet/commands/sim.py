@@ -1,4 +1,6 @@
 """tracenet sim --out DIR: generate the synthetic campus (drive logs with complete truth)."""
+from tracenet.commands import seed_int
+
 HELP = "generate the synthetic campus: demonstration drives, a test drive, truth and world.json"
 DESCRIPTION = (
     "Generate a procedural campus and drive it: DIR/demo_00..demo_{N-1} (the demonstration route "
@@ -9,7 +11,7 @@ DESCRIPTION = (
 
 def add_arguments(p):
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
-    p.add_argument("--seed", type=int, default=0, help="world and runs seed (default 0)")
+    p.add_argument("--seed", type=seed_int, default=0, help="world and runs seed (default 0)")
     p.add_argument("--demo-drives", type=int, default=None, metavar="N",
                    help="demonstration drives (default 5, or 2 with --small)")
     p.add_argument("--small", action="store_true", help="a tiny world for tests and demos (seconds)")

@@ -1,5 +1,5 @@
 """tracenet train LABELS --out DIR: TraceNet from partial labels (see train/trainer.py)."""
-from tracenet.commands import finite_float
+from tracenet.commands import finite_float, seed_int
 
 HELP = "train TraceNet on partial labels from `tracenet label`"
 DESCRIPTION = ("Train TraceNet on the partial labels written by `tracenet label`. Runs on CPU cores, or on several "
@@ -34,7 +34,7 @@ def add_arguments(p):
     p.add_argument("--batch", type=int, default=32,
                    help="views per step and process (0 with --full-frames N: whole frames only)")
     p.add_argument("--lr", type=finite_float, default=1e-3)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=seed_int, default=0)
     p.add_argument("--views", default="SPN", help="view kinds for the ablations: any of S, P, N")
     p.add_argument("--branches", default="T+M+D", help="T, T+M or T+M+D")
     p.add_argument("--augment", default="light", help="none | light | strong")
@@ -99,11 +99,6 @@ def run(args) -> int:
 
     from train.trainer import CENTRE_LOSS_CLASSES, TrainConfig, train
 
-    labels = Path(args.labels)
-    if labels.is_dir():
-        labels = labels / "labels-index.json"
-    if not labels.is_file():
-        raise FileNotFoundError(f"{labels}: no labels index (run `tracenet label` first)")
     from train.model.config import PHOTOMETRIC_MODES, TraceNetConfig
 
     if args.photometric_norm not in PHOTOMETRIC_MODES:
@@ -145,6 +140,17 @@ def run(args) -> int:
         raise ValueError(f"--teacher-band {lo} {hi}: need 0 <= LO < HI <= 1")
     if args.ema and not 0.0 < args.ema < 1.0:
         raise ValueError(f"--ema must be in (0, 1) (or 0: off), got {args.ema}")
+    if not 0.0 <= args.straight_keep <= 1.0:
+        raise ValueError(f"--straight-keep is a fraction of the straight frames, in [0, 1], got {args.straight_keep}")
+    if args.threads < 0:
+        raise ValueError(f"--threads must be 0 (torch's choice) or more, got {args.threads}")
+    if args.freeze_blocks < 0:
+        raise ValueError(f"--freeze-blocks must be 0 or more, got {args.freeze_blocks}")
+    labels = Path(args.labels)  # the options first: a mistake is found before any file is read
+    if labels.is_dir():
+        labels = labels / "labels-index.json"
+    if not labels.is_file():
+        raise FileNotFoundError(f"{labels}: no labels index (run `tracenet label` first)")
     pretrained = None if args.pretrained in (None, "none") else args.pretrained
     model = {"backbone": args.backbone, "width_mult": args.width, "pretrained": pretrained,
              "trunk_blocks": args.trunk_blocks, "photometric_norm": args.photometric_norm,

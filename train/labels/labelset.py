@@ -92,6 +92,8 @@ def read_index(index_path) -> dict:
         raise LabelFileError(path, "missing label index")
     try:
         index = json.loads(path.read_text())
+    except UnicodeDecodeError as e:
+        raise LabelFileError(path, f"not UTF-8 text (byte {e.start}): not a labels index?") from None
     except json.JSONDecodeError as e:
         raise LabelFileError(path, f"invalid JSON: {e.msg}", e.lineno) from None
     for key in ("version", "params", "seed", "drives"):
@@ -146,13 +148,21 @@ def _check_label(lab, path, n):
                                    "are neither the label's own nor an extra's", n)
 
 
+def _lines(f, path):
+    """The lines of text file f; a non-UTF-8 file is a LabelFileError naming it."""
+    try:
+        yield from f
+    except UnicodeDecodeError as e:
+        raise LabelFileError(path, f"not UTF-8 text (byte {e.start}): not a labels file?") from None
+
+
 def read_drive_labels(path):
     path = Path(path)
     if not path.is_file():
         raise LabelFileError(path, "missing labels file")
     out, last = [], -1
     with open(path) as f:
-        for n, raw in enumerate(f, start=1):
+        for n, raw in enumerate(_lines(f, path), start=1):
             if not raw.strip():
                 continue
             try:
