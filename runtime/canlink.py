@@ -213,7 +213,7 @@ class CanLink:
     def intent(self, now: float) -> str:
         """The navigator's wanted direction, or the configured default when none is fresh."""
         it = self._intent
-        if it is None or (now - it[1]) * 1000.0 > self.cfg.intent_timeout_ms:
+        if it is None or (now - it[1]) * 1000.0 >= self.cfg.intent_timeout_ms:  # stale at the timeout, as Receiver.is_fresh
             return self.cfg.default_intent
         return it[0]
 

@@ -67,3 +67,15 @@ def test_a_send_after_close_neither_sends_nor_reopens_the_bus(monkeypatch):
     finally:
         link.close()
         tap.shutdown()
+
+
+def test_the_navigators_intent_goes_stale_at_its_timeout_like_the_receivers_messages():
+    cfg = parse_config({"can": {"interface": "virtual", "channel": channel_name()}}).can
+    link = canlink.CanLink(cfg, log=lambda m: None)
+    try:
+        link._intent = ("left", 10.0)
+        timeout_s = cfg.intent_timeout_ms / 1000.0
+        assert link.intent(10.0 + timeout_s * 0.999) == "left"
+        assert link.intent(10.0 + timeout_s) == cfg.default_intent  # Receiver.is_fresh: fresh while < timeout
+    finally:
+        link.close()
