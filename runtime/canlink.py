@@ -106,7 +106,11 @@ class CanLink:
         """After repeated failures: shut the bus down and open it again (bus-off, cable, driver)."""
         old, self.bus = self.bus, None
         self.counts["reopens"] += 1
-        self.log(f"CAN: {self.consecutive_failures} sends failed in a row ({self.last_error}); reopening the bus")
+        k = self.counts["reopens"]
+        if k & (k - 1) == 0:  # the 1st, 2nd, 4th, 8th ... time: a bus-off that lasts hours reopens ~4x a second
+            what = "reopening the bus" if self._owns_bus else "retrying the bus it was given (it cannot be reopened here)"
+            self.log(f"CAN: {self.consecutive_failures} sends failed in a row ({self.last_error}); {what} "
+                     f"(time {k}; logged at 1, 2, 4, 8 ... times)")
         if old is not None and self._owns_bus:
             try:
                 old.shutdown()

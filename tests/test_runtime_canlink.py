@@ -79,3 +79,25 @@ def test_the_navigators_intent_goes_stale_at_its_timeout_like_the_receivers_mess
         assert link.intent(10.0 + timeout_s) == cfg.default_intent  # Receiver.is_fresh: fresh while < timeout
     finally:
         link.close()
+
+
+def test_a_bus_that_keeps_failing_is_reopened_each_time_but_logged_at_powers_of_two(monkeypatch):
+    """A bus-off that lasts hours reopens about four times a second at the default reopen_after:
+    one log line each was 14,000 an hour in the journal."""
+    ch = channel_name()
+    cfg = parse_config({"can": {"interface": "virtual", "channel": ch, "reopen_after": 1, "send_retries": 0}}).can
+    logs = []
+    link = canlink.CanLink(cfg, log=logs.append)
+
+    def refuse(msg, timeout=None):
+        raise can.CanOperationError("bus-off")
+    try:
+        for _ in range(20):
+            if link.bus is not None:
+                monkeypatch.setattr(link.bus, "send", refuse)
+            assert not link.send_heartbeat("running", [], 25.0)
+        assert link.counts["reopens"] == 20
+        lines = [m for m in logs if "reopening the bus" in m]
+        assert [int(m.split("(time ")[1].split(";")[0]) for m in lines] == [1, 2, 4, 8, 16]
+    finally:
+        link.close()
