@@ -189,16 +189,21 @@ def _numbers(value, count, key, path):
     return vals
 
 
-def read_camera(path) -> Camera:
-    path = Path(path)
-    if not path.is_file():
-        raise DriveLogError(path, "missing file")
+def _load_yaml(path: Path):
+    """A YAML file's content; invalid YAML is a DriveLogError naming the file and line."""
     try:
-        d = yaml.safe_load(_read_text(path))
+        return yaml.safe_load(_read_text(path))
     except yaml.YAMLError as e:
         line = getattr(getattr(e, "problem_mark", None), "line", None)
         raise DriveLogError(path, f"invalid YAML: {getattr(e, 'problem', e)}",
                             None if line is None else line + 1) from None
+
+
+def read_camera(path) -> Camera:
+    path = Path(path)
+    if not path.is_file():
+        raise DriveLogError(path, "missing file")
+    d = _load_yaml(path)
     if not isinstance(d, dict):
         raise DriveLogError(path, "expected a mapping at the top level")
     w, h = _get(d, "image_width", path, int), _get(d, "image_height", path, int)
@@ -337,10 +342,7 @@ def read_drive(root, check_images: bool = False) -> DriveLog:
     truth = read_truth(root / "truth.jsonl", len(times), rels) if (root / "truth.jsonl").exists() else None
     meta = {}
     if (root / "meta.yaml").exists():
-        try:
-            meta = yaml.safe_load(_read_text(root / "meta.yaml")) or {}
-        except yaml.YAMLError as e:
-            raise DriveLogError(root / "meta.yaml", f"invalid YAML: {e}") from None
+        meta = _load_yaml(root / "meta.yaml") or {}
         if not isinstance(meta, dict):  # the spec's "free-form description": a note, a list
             meta = {"description": meta}
     return DriveLog(root, camera, poses, times, rels, truth, meta)

@@ -66,10 +66,13 @@ def test_truncated_and_foreign_files_raise_clear_errors(tmp_path):
     with pytest.raises(TraceNetError, match="trunc.pt: cannot read checkpoint, truncated"):
         load_checkpoint(tmp_path / "trunc.pt")
     (tmp_path / "text.pt").write_text("hello")
-    with pytest.raises(TraceNetError, match="truncated or not a PyTorch file"):
+    with pytest.raises(TraceNetError, match="truncated or not a PyTorch file") as e:
         load_checkpoint(tmp_path / "text.pt")
+    assert "weights_only" not in str(e.value)  # torch's advice to unpickle code is not passed on
     with pytest.raises(TraceNetError, match="not found"):
         load_checkpoint(tmp_path / "missing.pt")
+    with pytest.raises(TraceNetError, match="is a folder, not a checkpoint file"):
+        load_checkpoint(tmp_path)
     torch.save({"weights": net.state_dict()}, tmp_path / "plain.pt")
     with pytest.raises(TraceNetError, match="not a TraceNet checkpoint"):
         load_checkpoint(tmp_path / "plain.pt")

@@ -53,6 +53,13 @@ def test_a_usage_mistake_is_one_error_line(argv, says):
     (["run", "--config", "c.toml", "--max-frames", "0"], "--max-frames must be at least 1"),
     (["run", "--config", "c.toml", "--duration", "-2"], "--duration must be positive"),
     (["show", "d", "--out", "o", "--mp4", "--fps", "0"], "--fps must be positive"),
+    (["label", "d", "./d", "--out", "o"], "./d: the same drive as d, given twice"),
+    (["bench", "--model", "m.onnx", "--drive", "d", "--threads", "0"], "--threads must be at least 1"),
+    (["bench", "--model", "m.onnx", "--drive", "d", "--pull-at", "1", "--pull-for", "-1"], "--pull-for must be positive"),
+    (["export", "c.pt", "--out", "m.onnx", "--int8", "--max-drop", "-1"], "--max-drop is the points"),
+    (["controller-sim", "--interface", "virtual", "--bitrate", "-5"], "--bitrate must be positive"),
+    (["controller-sim", "--interface", "virtual", "--log", "nodir/c.jsonl"], "--log nodir/c.jsonl: no folder"),
+    (["run", "--config", "c.toml", "--stats", "nodir/s.json"], "--stats nodir/s.json: no folder"),
 ])
 def test_a_meaningless_number_is_refused_naming_the_option_before_any_work(argv, says, tmp_path, monkeypatch,
                                                                             capsys):
@@ -77,3 +84,10 @@ def test_a_negative_seed_is_a_usage_mistake_naming_seed(argv, tmp_path, monkeypa
     assert e.value.code == 2 and "argument --seed: expected an integer >= 0, got '-1'" in err
     assert list(tmp_path.iterdir()) == []
     assert build_parser().parse_args([*argv, "--seed", "7"]).seed == 7
+
+
+def test_label_into_a_file_is_refused_before_labelling(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "o").write_text("a file\n")
+    assert main(["label", "d", "--out", "o"]) == 1  # the drive 'd' does not exist: the check came first
+    assert capsys.readouterr().err == "error: --out o: is a file; the labels go into a folder\n"

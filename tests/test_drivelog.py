@@ -127,6 +127,8 @@ CASES = {
                             "/images/000001.png' must be relative to the drive folder, inside it"),
     "image path outside": (lambda r: _repath_line(r, 3, "../d/images/000001.png"),
                            "images.txt:3: image path '../d/images/000001.png' must be relative"),
+    "meta yaml malformed": (lambda r: (r / "meta.yaml").write_text("name: x\nnote: [1,\n"),
+                            "meta.yaml:3: invalid YAML: expected the node content"),
     "yaml width a boolean": (lambda r: _edit_yaml(r, "image_width", True),
                              "camera.yaml: key 'image_width' is malformed (expected int)"),
 }

@@ -8,6 +8,7 @@ never runs pickled code.
 from __future__ import annotations
 
 import os
+import pickle
 
 import torch
 
@@ -50,13 +51,18 @@ def save_checkpoint(path, model, cfg: TraceNetConfig, optimizer=None, epoch: int
 def read_payload(path, map_location="cpu") -> dict:
     """The checkpoint dict, checked to be a TraceNet checkpoint; TraceNetError otherwise."""
     path = os.fspath(path)
+    if os.path.isdir(path):
+        raise TraceNetError(f"{path}: is a folder, not a checkpoint file (a training run writes FOLDER/last.pt)")
     if not os.path.isfile(path):
         raise TraceNetError(f"{path}: checkpoint not found")
     try:
         payload = torch.load(path, map_location=map_location, weights_only=True)
     except Exception as e:  # zip / unpickling errors of many types
+        # torch's own text for a file that is no pickle at all ends in "Re-running torch.load with
+        # weights_only=False will likely succeed": wrong advice for an ONNX or JSON file, left out
+        why = "" if isinstance(e, pickle.UnpicklingError) else f": {str(e).splitlines()[0] if str(e) else ''}"
         raise TraceNetError(f"{path}: cannot read checkpoint, truncated or not a PyTorch file "
-                            f"({type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''})") from None
+                            f"({type(e).__name__}{why})") from None
     if not isinstance(payload, dict) or "model_args" not in payload or "model" not in payload:
         raise TraceNetError(f"{path}: not a TraceNet checkpoint (no 'model_args' / 'model')")
     if payload.get("format", FORMAT) != FORMAT or int(payload.get("version", VERSION)) > VERSION:

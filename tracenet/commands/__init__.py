@@ -25,3 +25,17 @@ def seed_int(text: str) -> int:
     if x < 0:
         raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}")
     return x
+
+
+def check_output_file(option: str, path) -> None:
+    """An output file's place, checked before the work: not a folder, in a folder that exists
+    (found only at the end of a run, these left FILE.partial behind or named the temp file)."""
+    import os
+
+    if path is None:
+        return
+    if os.path.isdir(path):
+        raise ValueError(f"{option} {path}: is a folder; give a file name")
+    folder = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(folder):
+        raise ValueError(f"{option} {path}: no folder {folder} to write it in")

@@ -1,5 +1,5 @@
 """tracenet controller-sim: a simulated drive controller on any python-can bus."""
-from tracenet.commands import finite_float
+from tracenet.commands import check_output_file, finite_float
 
 HELP = "simulated drive controller: validate the runtime's CAN frames, fail-safe, send the navigator intent"
 DESCRIPTION = (
@@ -37,20 +37,6 @@ def _write_atomic(path, text):
     os.replace(tmp, path)
 
 
-def _check_output(option, path):
-    """An output file's place, checked before the bus opens: not a folder, in a folder that exists
-    (found only at the end of the run, these used to leave FILE.partial behind)."""
-    import os
-
-    if path is None:
-        return
-    if os.path.isdir(path):
-        raise ValueError(f"{option} {path}: is a folder; give a file name")
-    folder = os.path.dirname(os.path.abspath(path))
-    if not os.path.isdir(folder):
-        raise ValueError(f"{option} {path}: no folder {folder} to write it in")
-
-
 def run(args) -> int:
     import json
     import os
@@ -62,8 +48,10 @@ def run(args) -> int:
 
     if args.duration is not None and args.duration <= 0:
         raise ValueError(f"--duration must be positive, got {args.duration}")
+    if args.bitrate is not None and args.bitrate <= 0:
+        raise ValueError(f"--bitrate must be positive (the protocol uses 500000), got {args.bitrate}")
     for option, path in (("--log", args.log), ("--candump", args.candump), ("--summary-json", args.summary_json)):
-        _check_output(option, path)
+        check_output_file(option, path)
     import can
 
     bus = open_bus(interface=args.interface, channel=args.channel, bitrate=args.bitrate,

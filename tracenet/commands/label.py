@@ -68,6 +68,16 @@ def run(args) -> int:
 
     if args.max_distance <= 0:
         raise ValueError(f"--max-distance must be positive, got {args.max_distance}")
+    import os
+
+    seen = {}
+    for d in args.drives:  # one drive twice would count as two agreeing drives in the cross-drive vote
+        key = os.path.realpath(d)
+        if key in seen:
+            raise ValueError(f"{d}: the same drive as {seen[key]}, given twice")
+        seen[key] = d
+    if os.path.exists(args.out) and not os.path.isdir(args.out):
+        raise ValueError(f"--out {args.out}: is a file; the labels go into a folder")
     if args.states < 1:
         raise ValueError(f"--states must be at least 1, got {args.states}")
     if args.sweeps < 2:

@@ -1,5 +1,5 @@
 """tracenet run: the on-robot daemon (camera -> ONNX Runtime -> CAN), as systemd starts it."""
-from tracenet.commands import finite_float
+from tracenet.commands import check_output_file, finite_float
 
 HELP = "run the on-robot daemon: camera frames in, CAN commands out"
 DESCRIPTION = ("Run the TraceNet runtime daemon with a TOML configuration (docs/runtime.md). "
@@ -25,6 +25,7 @@ def run(args) -> int:
         raise ValueError(f"--max-frames must be at least 1, got {args.max_frames}")
     if args.duration is not None and args.duration <= 0:
         raise ValueError(f"--duration must be positive, got {args.duration:g}")
+    check_output_file("--stats", args.stats)
     cfg = load_config(args.config)
     if args.stats:
         cfg = replace(cfg, debug=replace(cfg.debug, stats_path=args.stats))
