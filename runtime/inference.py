@@ -99,12 +99,7 @@ class ModelSession:
                                  f"{', '.join(sorted(names))}")
 
     def prepare(self, image_bgr: np.ndarray) -> np.ndarray:
-        """The model's input tensor for an image already at the model's size (BGR, uint8)."""
-        if image_bgr.shape != (self.height, self.width, 3) or image_bgr.dtype != np.uint8:
-            # Another size would run (the graph is fully convolutional) but every pixel position
-            # the layout gives (centres, distance columns) is for the declared size.
-            raise ModelError(f"{self.path}: frame is {image_bgr.dtype} {image_bgr.shape}, the model takes uint8 "
-                             f"({self.height}, {self.width}, 3) BGR: resize with runtime.preprocess.resize_to")
+        """The model's input tensor for a BGR uint8 image (any size: the graph is fully convolutional)."""
         img = image_bgr[:, :, ::-1] if self.rgb else image_bgr
         if self.nhwc:
             return np.ascontiguousarray(img)[None]
@@ -119,5 +114,10 @@ class ModelSession:
 
     def infer(self, image_bgr: np.ndarray):
         """Affordances (runtime.decode.Affordance, classes order) for one model-size image."""
+        if image_bgr.shape != (self.height, self.width, 3) or image_bgr.dtype != np.uint8:
+            # run() takes any size (the raw maps of a fully convolutional graph), but every pixel
+            # position the layout decodes (centres, distance columns) is for the declared size
+            raise ModelError(f"{self.path}: frame is {image_bgr.dtype} {image_bgr.shape}, the model takes uint8 "
+                             f"({self.height}, {self.width}, 3) BGR: resize with runtime.preprocess.resize_to")
         att, dist = self.run(image_bgr)
         return decode(att, dist, self.layout, self.threshold)

@@ -56,7 +56,6 @@ def test_a_usage_mistake_is_one_error_line(argv, says):
     (["label", "d", "./d", "--out", "o"], "./d: the same drive as d, given twice"),
     (["bench", "--model", "m.onnx", "--drive", "d", "--threads", "0"], "--threads must be at least 1"),
     (["bench", "--model", "m.onnx", "--drive", "d", "--pull-at", "1", "--pull-for", "-1"], "--pull-for must be positive"),
-    (["export", "c.pt", "--out", "m.onnx", "--int8", "--max-drop", "-1"], "--max-drop is the points"),
     (["controller-sim", "--interface", "virtual", "--bitrate", "-5"], "--bitrate must be positive"),
     (["controller-sim", "--interface", "virtual", "--log", "nodir/c.jsonl"], "--log nodir/c.jsonl: no folder"),
     (["run", "--config", "c.toml", "--stats", "nodir/s.json"], "--stats nodir/s.json: no folder"),

@@ -40,8 +40,6 @@ def run(args) -> int:
 
     if args.calib_frames < 1:
         raise ValueError("--calib-frames must be at least 1")
-    if args.max_drop < 0:  # found only after the whole calibration and scoring otherwise
-        raise ValueError(f"--max-drop is the points of accuracy int8 may lose, 0 or more, got {args.max_drop:g}")
     if (args.calib or args.eval_drive) and not args.int8:
         raise ValueError("--calib / --eval-drive only apply with --int8")
     export_checkpoint(args.checkpoint, args.out, parse_size(args.input_size), nhwc_uint8=args.nhwc_uint8,
