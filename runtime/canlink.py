@@ -108,7 +108,8 @@ class CanLink:
         self.counts["reopens"] += 1
         k = self.counts["reopens"]
         if k & (k - 1) == 0:  # the 1st, 2nd, 4th, 8th ... time: a bus-off that lasts hours reopens ~4x a second
-            what = "reopening the bus" if self._owns_bus else "retrying the bus it was given (it cannot be reopened here)"
+            what = ("reopening the bus" if self._owns_bus
+                    else "retrying the bus it was given (it cannot be reopened here)")
             self.log(f"CAN: {self.consecutive_failures} sends failed in a row ({self.last_error}); {what} "
                      f"(time {k}; logged at 1, 2, 4, 8 ... times)")
         if old is not None and self._owns_bus:
@@ -217,7 +218,8 @@ class CanLink:
     def intent(self, now: float) -> str:
         """The navigator's wanted direction, or the configured default when none is fresh."""
         it = self._intent
-        if it is None or (now - it[1]) * 1000.0 >= self.cfg.intent_timeout_ms:  # stale at the timeout, as Receiver.is_fresh
+        # stale at the timeout, as the receiver's messages are (Receiver.is_fresh)
+        if it is None or (now - it[1]) * 1000.0 >= self.cfg.intent_timeout_ms:
             return self.cfg.default_intent
         return it[0]
 

@@ -172,7 +172,8 @@ def _get(d, key, path, kind=None):
         if not isinstance(cur, dict) or part not in cur:
             raise DriveLogError(path, f"missing key '{key}'")
         cur = cur[part]
-    if kind is not None and (not isinstance(cur, kind) or (kind is int and isinstance(cur, bool))):  # YAML true is an int
+    # YAML's true / false are ints to Python: not a size
+    if kind is not None and (not isinstance(cur, kind) or (kind is int and isinstance(cur, bool))):
         raise DriveLogError(path, f"key '{key}' is malformed (expected {getattr(kind, '__name__', kind)})")
     return cur
 

@@ -24,7 +24,8 @@ def run(args) -> int:
     if args.every < 1:
         raise ValueError("--every must be at least 1")
     if args.threads < 0:
-        raise ValueError(f"--threads must be 0 (the default: torch's choice, 1 for ONNX Runtime) or more, got {args.threads}")
+        raise ValueError(f"--threads must be 0 (the default: torch's choice, 1 for ONNX Runtime) or more, "
+                         f"got {args.threads}")
     results = evaluate(args.model, args.drives, args.out, every=args.every, threshold=args.threshold,
                        threads=args.threads, progress=not args.quiet)
     print(render_markdown(results))

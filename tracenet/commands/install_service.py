@@ -125,7 +125,8 @@ def run(args) -> int:
     if config_path.exists() and not args.force:
         if args.model:  # the kept config must pin the model just installed, or the daemon refuses it
             # any TOML spelling of the key (sha256="..", '..', indented, spaces around '=')
-            kept, n = re.subn(r'''(?m)^[ \t]*sha256[ \t]*=[ \t]*("[^"\n]*"|'[^'\n]*')''', pin, config_path.read_text(), count=1)
+            any_pin = r'''(?m)^[ \t]*sha256[ \t]*=[ \t]*("[^"\n]*"|'[^'\n]*')'''
+            kept, n = re.subn(any_pin, pin, config_path.read_text(), count=1)
             if n:
                 from runtime.files import atomic_write_text
 
