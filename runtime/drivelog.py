@@ -182,6 +182,8 @@ def _numbers(value, count, key, path):
     if not isinstance(value, list) or len(value) != count:
         raise DriveLogError(path, f"key '{key}' must be a list of {count} numbers")
     try:
+        if any(isinstance(x, bool) for x in value):  # float(true) is 1.0: not a number here
+            raise TypeError
         vals = [float(x) for x in value]
     except (TypeError, ValueError):
         raise DriveLogError(path, f"key '{key}' must be a list of {count} numbers") from None

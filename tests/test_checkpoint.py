@@ -73,6 +73,11 @@ def test_truncated_and_foreign_files_raise_clear_errors(tmp_path):
         load_checkpoint(tmp_path / "missing.pt")
     with pytest.raises(TraceNetError, match="is a folder, not a checkpoint file"):
         load_checkpoint(tmp_path)
+    import fractions  # a real PyTorch file holding code to run: torch's reason is kept
+    torch.save({"model_args": {}, "model": {}, "x": fractions.Fraction(1, 3)}, tmp_path / "code.pt")
+    with pytest.raises(TraceNetError, match=r"\(UnpicklingError: .*Unsupported global: .*Fraction") as e:
+        load_checkpoint(tmp_path / "code.pt")
+    assert "weights_only" not in str(e.value)
     torch.save({"weights": net.state_dict()}, tmp_path / "plain.pt")
     with pytest.raises(TraceNetError, match="not a TraceNet checkpoint"):
         load_checkpoint(tmp_path / "plain.pt")

@@ -59,7 +59,7 @@ def test_a_usage_mistake_is_one_error_line(argv, says):
      "--pull-for must be positive"),
     (["controller-sim", "--interface", "virtual", "--bitrate", "-5"], "--bitrate must be positive"),
     (["controller-sim", "--interface", "virtual", "--log", "nodir/c.jsonl"], "--log nodir/c.jsonl: no folder"),
-    (["run", "--config", "c.toml", "--stats", "nodir/s.json"], "--stats nodir/s.json: no folder"),
+    (["run", "--config", "c.toml", "--stats", "."], "--stats .: is a folder"),
 ])
 def test_a_meaningless_number_is_refused_naming_the_option_before_any_work(argv, says, tmp_path, monkeypatch,
                                                                             capsys):
@@ -91,3 +91,11 @@ def test_label_into_a_file_is_refused_before_labelling(tmp_path, monkeypatch, ca
     (tmp_path / "o").write_text("a file\n")
     assert main(["label", "d", "--out", "o"]) == 1  # the drive 'd' does not exist: the check came first
     assert capsys.readouterr().err == "error: --out o: is a file; the labels go into a folder\n"
+
+
+def test_run_stats_may_name_a_folder_still_to_be_made(tmp_path, monkeypatch, capsys):
+    # its writer (atomic_write_text) makes the folder, as the [debug] stats_path key always could
+    monkeypatch.chdir(tmp_path)
+    assert main(["run", "--config", "c.toml", "--stats", "newdir/s.json"]) == 1
+    err = capsys.readouterr().err
+    assert "c.toml" in err and "--stats" not in err

@@ -129,6 +129,9 @@ CASES = {
                            "images.txt:3: image path '../d/images/000001.png' must be relative"),
     "meta yaml malformed": (lambda r: (r / "meta.yaml").write_text("name: x\nnote: [1,\n"),
                             "meta.yaml:3: invalid YAML: expected the node content"),
+    "yaml K a boolean": (lambda r: _edit_yaml(r, "camera_matrix", {"rows": 3, "cols": 3,
+                                                                   "data": [64, 0, 32, 0, 64, 16, 0, 0, True]}),
+                         "key 'camera_matrix.data' must be a list of 9 numbers"),
     "yaml width a boolean": (lambda r: _edit_yaml(r, "image_width", True),
                              "camera.yaml: key 'image_width' is malformed (expected int)"),
 }

@@ -294,3 +294,13 @@ def test_an_expired_command_stays_expired_across_the_millisecond_wrap(harness):
              _line(400 + wrap, frames.turn_command("right", 5, 0.9, 5, True, 1))]  # a new command is followed
     assert harness("rx", lines) == ["ok 1 command", "- 1 command", "- 3 command_timeout", "- 3 command_timeout",
                                     "- 3 command_timeout", "- 3 command_timeout", "ok 2 command"]
+
+
+def test_a_tick_stamped_just_before_the_command_does_not_expire_it(harness):
+    # A receive interrupt stamps the frame after the main loop read its tick: now - last_valid
+    # is -1 ms, 2^32 - 1 unsigned. The latch above took that for an expired command and stopped
+    # until the next one; Python (and C before the latch) drive the command.
+    lines = [_line(1000, frames.turn_command("left", 5, 0.9, 3, True, 0)), "T 999", "T 1010", "T 1100", "T 1200"]
+    expected = ["ok 1 command", "- 1 command", "- 1 command", "- 1 command", "- 3 command_timeout"]
+    assert harness("rx", lines) == expected
+    assert python_rx(lines) == expected

@@ -60,7 +60,10 @@ def read_payload(path, map_location="cpu") -> dict:
     except Exception as e:  # zip / unpickling errors of many types
         # torch's own text for a file that is no pickle at all ends in "Re-running torch.load with
         # weights_only=False will likely succeed": wrong advice for an ONNX or JSON file, left out
-        why = "" if isinstance(e, pickle.UnpicklingError) else f": {str(e).splitlines()[0] if str(e) else ''}"
+        lines = str(e).splitlines()
+        if isinstance(e, pickle.UnpicklingError):  # keep what it refused ("Unsupported global: ...")
+            lines = [ln.strip() for ln in lines if "Unsupported global" in ln]
+        why = f": {lines[0]}" if lines else ""
         raise TraceNetError(f"{path}: cannot read checkpoint, truncated or not a PyTorch file "
                             f"({type(e).__name__}{why})") from None
     if not isinstance(payload, dict) or "model_args" not in payload or "model" not in payload:

@@ -33,9 +33,11 @@ uint8_t tracenet_failsafe_decide(tracenet_failsafe_t *fs, uint32_t now_ms,
     uint8_t drive = TRACENET_DRIVE_STOP;
 
     /* Latch the timeout before anything else (also under a heartbeat fault): the unsigned
-       difference below wraps after 2^32 ms and would make a long-expired command fresh again. */
-    if (fs->have_command
-        && (uint32_t)(now_ms - fs->last_valid_ms) >= TRACENET_FAILSAFE_COMMAND_TIMEOUT_MS) {
+       difference wraps after 2^32 ms and would make a long-expired command fresh again.  An
+       elapsed time past 2^31 ms is a tick stamped before the command (an interrupt that stamped
+       the frame after the loop read its clock), not an old command: not expired, as in Python. */
+    uint32_t elapsed = (uint32_t)(now_ms - fs->last_valid_ms);
+    if (fs->have_command && elapsed >= TRACENET_FAILSAFE_COMMAND_TIMEOUT_MS && elapsed < 0x80000000u) {
         fs->command_expired = true;
     }
     if (fs->heartbeat_fault) {

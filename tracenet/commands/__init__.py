@@ -27,9 +27,10 @@ def seed_int(text: str) -> int:
     return x
 
 
-def check_output_file(option: str, path) -> None:
-    """An output file's place, checked before the work: not a folder, in a folder that exists
-    (found only at the end of a run, these left FILE.partial behind or named the temp file)."""
+def check_output_file(option: str, path, makes_folder: bool = False) -> None:
+    """An output file's place, checked before the work: not a folder, and in a folder that exists
+    unless its writer makes it (found only at the end of a run, these left FILE.partial behind
+    or named the temp file)."""
     import os
 
     if path is None:
@@ -37,5 +38,5 @@ def check_output_file(option: str, path) -> None:
     if os.path.isdir(path):
         raise ValueError(f"{option} {path}: is a folder; give a file name")
     folder = os.path.dirname(os.path.abspath(path))
-    if not os.path.isdir(folder):
+    if not makes_folder and not os.path.isdir(folder):
         raise ValueError(f"{option} {path}: no folder {folder} to write it in")

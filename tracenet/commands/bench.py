@@ -31,7 +31,7 @@ def run(args) -> int:
         raise ValueError(f"--seconds must be positive, got {args.seconds}")
     if args.threads < 1:
         raise ValueError(f"--threads must be at least 1, got {args.threads}")
-    if args.pull_for <= 0:
+    if args.pull_at is not None and args.pull_at >= 0 and args.pull_for <= 0:
         raise ValueError(f"--pull-for must be positive, got {args.pull_for:g}")
     if args.pull_at is not None and args.pull_at >= 0 and args.pull_at + args.pull_for >= args.seconds:
         raise ValueError("--pull-at + --pull-for must end before --seconds")

@@ -25,7 +25,7 @@ def run(args) -> int:
         raise ValueError(f"--max-frames must be at least 1, got {args.max_frames}")
     if args.duration is not None and args.duration <= 0:
         raise ValueError(f"--duration must be positive, got {args.duration:g}")
-    check_output_file("--stats", args.stats)
+    check_output_file("--stats", args.stats, makes_folder=True)  # atomic_write_text makes the folder
     cfg = load_config(args.config)
     if args.stats:
         cfg = replace(cfg, debug=replace(cfg.debug, stats_path=args.stats))
