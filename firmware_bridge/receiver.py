@@ -4,6 +4,8 @@ Modelled on opendbc's CANParser and panda's rx checks. Checks, in this order (th
 firmware_bridge/c/tracenet_rx.c, applies the same order so both reject the same frames):
 
   error_frame / remote_frame   not a data frame
+  fd_frame                     a CAN FD frame: the protocol is classic CAN only (Python only: the C
+                               controller's classic CAN hardware never delivers one)
   unknown_id                   extended ID, or an ID this receiver does not listen to
   bad_length                   not the DBC length (8)
   bad_crc                      E2E profile 1 CRC-8 mismatch (data ID folded in)
@@ -35,7 +37,7 @@ from .frames import FROM_SIGNALS
 from .protocol import database, specs
 
 ACCEPTED = ("ok", "counter_skipped")
-REJECTED = ("error_frame", "remote_frame", "unknown_id", "bad_length", "bad_crc", "bad_counter",
+REJECTED = ("error_frame", "remote_frame", "fd_frame", "unknown_id", "bad_length", "bad_crc", "bad_counter",
             "out_of_range", "counter_repeated", "counter_out_of_order", "malformed")
 KINDS = ACCEPTED + REJECTED
 
@@ -138,6 +140,8 @@ class Receiver:
             return RxResult("error_frame")
         if msg.is_remote_frame:
             return RxResult("remote_frame")
+        if getattr(msg, "is_fd", False):  # the protocol is classic CAN (the DBC's BusType)
+            return RxResult("fd_frame")
         t = None if msg.is_extended_id else self._tracks.get(msg.arbitration_id)
         if t is None:
             return RxResult("unknown_id")

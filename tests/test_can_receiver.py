@@ -224,3 +224,12 @@ def test_replayed_and_repeated_frames_are_rejected(ops):
             resyncing = arg != 0
         last_op = op
     assert rx.counts["malformed"] == 0
+
+
+def test_a_can_fd_frame_with_our_id_is_rejected():
+    # the protocol is classic CAN; an FD frame of the same ID and 8 bytes used to pass as ok
+    good = tc(0)
+    fd = can.Message(arbitration_id=good.arbitration_id, data=good.data, is_extended_id=False, is_fd=True)
+    rx = Receiver()
+    assert rx.feed_at_ms(fd, 0).kind == "fd_frame"
+    assert rx.feed_at_ms(good, 10).kind == "ok"  # and it did not touch the sequence
