@@ -18,7 +18,7 @@ import yaml
 from .camera import Camera, quat_to_matrix
 from .errors import DriveLogError
 from .files import atomic_write_text  # noqa: F401  (re-exported: writers import it from here)
-from .files import imread_bgr
+from .files import imread_bgr, not_text
 
 QUAT_TOLERANCE = 1e-3  # |‖q‖ - 1| allowed before a quaternion is called non-unit
 DIRECTIONS = ("straight", "left", "right")  # truth.jsonl's direction names (the spec's)
@@ -87,15 +87,15 @@ def _data_lines(path: Path):
                 s = raw.strip()
                 if s and not s.startswith("#"):
                     yield n, s
-    except UnicodeDecodeError:  # a binary file under a text file's name
-        raise DriveLogError(path, "not UTF-8 text: not a text file?") from None
+    except UnicodeDecodeError as e:  # a binary file under a text file's name
+        raise DriveLogError(path, not_text(e)) from None
 
 
 def _read_text(path: Path) -> str:
     try:
         return path.read_text()
     except UnicodeDecodeError as e:
-        raise DriveLogError(path, f"not UTF-8 text (byte {e.start}): not a text file?") from None
+        raise DriveLogError(path, not_text(e)) from None
 
 
 def _floats(path, n, fields, expected, what):

@@ -87,6 +87,11 @@ def imread_bgr(path):
     return cv2.imread(str(path), cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION)
 
 
+def not_text(e: UnicodeDecodeError, what: str = "a text file") -> str:
+    """The one message for a binary file under a text file's name (the caller adds the path)."""
+    return f"not UTF-8 text (byte {e.start}): not {what}?"
+
+
 def sha256_file(path) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as f:

@@ -27,6 +27,7 @@ def read_labels(path, n_frames):
     import json
 
     from runtime.errors import TraceNetError
+    from runtime.files import not_text
 
     try:
         with open(path) as f:
@@ -34,7 +35,7 @@ def read_labels(path, n_frames):
             for _ in f:  # the whole file decodes (a binary file is named, not a codec error)
                 pass
     except UnicodeDecodeError as e:
-        raise TraceNetError(f"{path}: not UTF-8 text (byte {e.start}): not a JSONL file?") from None
+        raise TraceNetError(f"{path}: {not_text(e, 'a JSONL file')}") from None
     try:
         flat = "frame" in json.loads(first) and "direction" in json.loads(first)
     except (json.JSONDecodeError, TypeError):

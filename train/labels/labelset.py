@@ -12,6 +12,7 @@ from pathlib import Path
 
 from runtime.drivelog import atomic_write_text
 from runtime.errors import TraceNetError
+from runtime.files import not_text
 
 from .actions import CLASSES
 
@@ -93,7 +94,7 @@ def read_index(index_path) -> dict:
     try:
         index = json.loads(path.read_text())
     except UnicodeDecodeError as e:
-        raise LabelFileError(path, f"not UTF-8 text (byte {e.start}): not a labels index?") from None
+        raise LabelFileError(path, not_text(e, "a labels index")) from None
     except json.JSONDecodeError as e:
         raise LabelFileError(path, f"invalid JSON: {e.msg}", e.lineno) from None
     for key in ("version", "params", "seed", "drives"):
@@ -153,7 +154,7 @@ def _lines(f, path):
     try:
         yield from f
     except UnicodeDecodeError as e:
-        raise LabelFileError(path, f"not UTF-8 text (byte {e.start}): not a labels file?") from None
+        raise LabelFileError(path, not_text(e, "a labels file")) from None
 
 
 def read_drive_labels(path):
