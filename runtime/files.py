@@ -9,6 +9,8 @@ import tempfile
 from contextlib import contextmanager
 from pathlib import Path
 
+from runtime.errors import TraceNetError
+
 
 @contextmanager
 def atomic_path(path, suffix: str = ".tmp"):
@@ -60,6 +62,36 @@ def remove_stale_temps(path, suffix: str = ".tmp") -> list[Path]:
             stale.unlink()
             removed.append(stale)
     return removed
+
+
+class FolderInUse(TraceNetError):
+    pass
+
+
+@contextmanager
+def folder_lock(folder, what: str):
+    """Hold an exclusive lock on FOLDER/.lock for the block, or refuse at once (FolderInUse)
+    when another process holds it: two writers of one folder (two trainings into one --out)
+    would overwrite each other's files and remove each other's temporaries as stale.  An
+    flock lock dies with its process, so a killed run leaves no lock behind to clear by hand;
+    the file stays, naming the last holder.  Advisory: it binds only writers that take it."""
+    import fcntl
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    with open(folder / ".lock", "a+") as f:
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            f.seek(0)
+            holder = f.read().strip()
+            raise FolderInUse(f"{folder}: in use by another {what}" + (f" ({holder})" if holder else "")
+                              + "; wait for it to end, or choose another folder") from None
+        f.seek(0)
+        f.truncate()
+        f.write(f"{what}, pid {os.getpid()}\n")
+        f.flush()
+        yield
 
 
 def _umask() -> int:

@@ -45,3 +45,34 @@ def test_stale_temps_of_one_name_are_removed_and_no_others(tmp_path):
     assert sorted(removed) == sorted(stale)
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted([target.name] + [p.name for p in keep])
     assert files.remove_stale_temps(target) == []
+
+
+def test_a_locked_folder_refuses_a_second_holder_and_names_the_first(tmp_path):
+    with files.folder_lock(tmp_path / "run", "training"):
+        with pytest.raises(files.FolderInUse, match=rf"{tmp_path}/run: in use by another training "
+                                                    rf"\(training, pid {os.getpid()}\)"):
+            with files.folder_lock(tmp_path / "run", "training"):
+                pass
+    with files.folder_lock(tmp_path / "run", "training"):  # released at the end of the block
+        pass
+
+
+def test_a_killed_holder_leaves_no_lock_behind(tmp_path):
+    import subprocess
+    import sys
+
+    holder = subprocess.Popen([sys.executable, "-c", (
+        "import sys, time; sys.path.insert(0, sys.argv[1]); import runtime.files as f\n"
+        "with f.folder_lock(sys.argv[2], 'training'):\n"
+        "    print('held', flush=True); time.sleep(60)"),
+        os.getcwd(), str(tmp_path / "run")], stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        with pytest.raises(files.FolderInUse, match=rf"pid {holder.pid}"):
+            with files.folder_lock(tmp_path / "run", "training"):
+                pass
+    finally:
+        holder.kill()
+        holder.wait()
+    with files.folder_lock(tmp_path / "run", "training"):  # SIGKILL released it: no stale lock
+        pass

@@ -376,3 +376,14 @@ def test_labels_that_do_not_match_their_drive_are_refused_before_training(tmp_pa
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 1 and r.stderr.startswith("error: ") and message in r.stderr, r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
+
+
+def test_a_second_training_into_the_same_folder_is_refused_and_the_first_untouched(tmp_path):
+    from runtime.files import FolderInUse, folder_lock
+
+    first = train(cfg(tmp_path, "busy", epochs=1), progress=False)
+    before = first.read_bytes()
+    with folder_lock(tmp_path / "busy", "training"):   # as a running training holds it
+        with pytest.raises(FolderInUse, match="busy: in use by another training"):
+            train(cfg(tmp_path, "busy", epochs=1), resume=True, progress=False)
+    assert first.read_bytes() == before

@@ -17,14 +17,14 @@ import json
 import math
 import os
 import time
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from runtime.files import atomic_path, atomic_write_text, remove_stale_temps
+from runtime.files import atomic_path, atomic_write_text, folder_lock, remove_stale_temps
 from train.checkpoint import read_payload, save_checkpoint, unwrap
 from train.dataset import FrameStore, ViewSampler, examples_from_labels, teacher_examples, truth_examples
 from train.ema import WeightAverage
@@ -285,6 +285,15 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path
         torch.set_num_threads(cfg.threads)
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
+    # one run per folder: a second training into this --out would overwrite the first one's
+    # checkpoints and delete its half-written ones as stale; the ranks of one torchrun run share it
+    with folder_lock(out, "training") if rank == 0 else nullcontext():
+        return _train_into(out, cfg, resume, progress, world, rank, frames_only)
+
+
+def _train_into(out: Path, cfg: TrainConfig, resume: bool, progress: bool, world: int, rank: int,
+                frames_only: bool) -> Path:
+    """train() once its checks have passed and it holds `out`."""
     last = out / "last.pt"
     if rank == 0:
         for stale in remove_stale_temps(last):  # a kill inside torch.save (~90 MB for vgg16 each)
