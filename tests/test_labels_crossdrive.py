@@ -173,6 +173,10 @@ def test_straight_is_absent_on_the_own_turn_only_once_the_heading_has_turned_far
     assert all(t == 0.0 for lab, t in zip(lb, turned) if lab["distance_m"] > 0.0)
     with pytest.raises(ValueError, match="straight_after_deg needs on_turn 'opposite'"):
         CrossDriveParams(on_turn="all", straight_after_deg=30.0)
+    # the turned heading is wrapped to [0, 180]: 200 degrees would never be reached
+    for deg in (180.0, 200.0, -5.0):
+        with pytest.raises(ValueError, match=r"an angle in \(0, 180\) degrees"):
+            CrossDriveParams(on_turn="opposite", straight_after_deg=deg)
 
 
 def test_a_branch_just_beyond_the_horizon_is_not_called_absent():

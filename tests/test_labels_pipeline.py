@@ -169,6 +169,9 @@ def test_bad_arguments(drives, tmp_path, capsys):
     assert rc == 1 and "need the cross-drive matching" in err
     rc, _, err = run(["label", paths[0], "--out", str(tmp_path / "o"), "--absent-beyond-horizon", "-2"], capsys)
     assert rc == 1 and "--absent-beyond-horizon must be 0 (off) or positive" in err
+    rc, _, err = run(["label", paths[0], "--out", str(tmp_path / "o"), "--absent-on-turn", "opposite",
+                      "--absent-straight-after-deg", "200"], capsys)   # the turned heading stops at 180
+    assert rc == 1 and "--absent-straight-after-deg needs --absent-on-turn opposite and an angle in (0, 180)" in err
     rc, _, err = run(["label", str(tmp_path / "missing"), "--out", str(tmp_path / "o")], capsys)
     assert rc == 1 and "missing" in err
 

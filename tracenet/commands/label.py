@@ -97,8 +97,9 @@ def run(args) -> int:
         raise ValueError(f"--overlays must be 0 (none) or more, got {args.overlays}")
     if args.absent_consensus == 1 or args.absent_consensus < 0:
         raise ValueError(f"--absent-consensus must be 0 (off) or at least 2 drives, got {args.absent_consensus}")
-    if args.absent_straight_after_deg and (args.absent_straight_after_deg < 0 or args.absent_on_turn != "opposite"):
-        raise ValueError(f"--absent-straight-after-deg needs --absent-on-turn opposite and a positive angle, "
+    if args.absent_straight_after_deg and (not 0 < args.absent_straight_after_deg < 180
+                                           or args.absent_on_turn != "opposite"):
+        raise ValueError(f"--absent-straight-after-deg needs --absent-on-turn opposite and an angle in (0, 180) degrees, "
                          f"got {args.absent_straight_after_deg} with --absent-on-turn {args.absent_on_turn}")
     if args.absent_beyond_horizon < 0:
         raise ValueError(f"--absent-beyond-horizon must be 0 (off) or positive, got {args.absent_beyond_horizon}")

@@ -80,8 +80,10 @@ class CrossDriveParams:
     def __post_init__(self):
         if self.on_turn not in ON_TURN:
             raise ValueError(f"on_turn must be one of {', '.join(ON_TURN)}, got {self.on_turn!r}")
-        if self.straight_after_deg < 0 or (self.straight_after_deg and self.on_turn != "opposite"):
-            raise ValueError(f"straight_after_deg needs on_turn 'opposite' and a positive angle, got "
+        # the heading turned is measured wrapped to [0, 180] (turned_since_turn_start): a larger
+        # angle would never be reached and silently switch the option off
+        if not 0 <= self.straight_after_deg < 180 or (self.straight_after_deg and self.on_turn != "opposite"):
+            raise ValueError(f"straight_after_deg needs on_turn 'opposite' and an angle in (0, 180) degrees, got "
                              f"{self.straight_after_deg} with on_turn {self.on_turn!r}")
         if self.beyond_classes not in BEYOND_CLASSES:
             raise ValueError(f"beyond_classes must be one of {', '.join(BEYOND_CLASSES)}, got {self.beyond_classes!r}")
