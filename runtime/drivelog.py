@@ -252,9 +252,14 @@ def _truth_entry(path, n, a, i):
                                           f"'{key}', got {x!r}", n)
 
 
-def read_truth(path, n_frames, images=None):
-    """truth.jsonl: one object per frame in images.txt order (images: those paths, to check
-    each line's `image` against), each affordance as the spec says."""
+# a truth line's `t` against its frame's images.txt timestamp: importers write whole microseconds,
+# the campus six decimals; a millisecond apart is another frame's truth at any camera rate
+TRUTH_T_TOLERANCE_S = 1e-3
+
+
+def read_truth(path, n_frames, images=None, times=None):
+    """truth.jsonl: one object per frame in images.txt order (images: those paths, times: those
+    timestamps, to check each line's `image` and `t` against), each affordance as the spec says."""
     path = Path(path)
     rows = []
     for n, s in _data_lines(path):
@@ -276,6 +281,13 @@ def read_truth(path, n_frames, images=None):
         if images is not None and k < len(images) and "image" in row and row["image"] != images[k]:
             raise DriveLogError(path, f"'image' is '{row['image']}', but frame {k} of images.txt is "
                                       f"'{images[k]}' (truth.jsonl follows images.txt order)", n)
+        if times is not None and k < len(times) and "t" in row:
+            t = row["t"]
+            if isinstance(t, bool) or not isinstance(t, (int, float)) or not math.isfinite(t):
+                raise DriveLogError(path, f"'t' must be a number of seconds, got {t!r}", n)
+            if abs(t - float(times[k])) > TRUTH_T_TOLERANCE_S:
+                raise DriveLogError(path, f"'t' is {t}, but frame {k} of images.txt is at {float(times[k])} "
+                                          "(truth.jsonl follows images.txt order)", n)
         rows.append(row)
     if len(rows) != n_frames:
         raise DriveLogError(path, f"{len(rows)} lines, but images.txt lists {n_frames} frames")
@@ -342,7 +354,7 @@ def read_drive(root, check_images: bool = False) -> DriveLog:
                 raise DriveLogError(root / "images.txt",
                                     f"image '{rel}' is {img.shape[1]}x{img.shape[0]}, camera.yaml says "
                                     f"{camera.width}x{camera.height}", n)
-    truth = read_truth(root / "truth.jsonl", len(times), rels) if (root / "truth.jsonl").exists() else None
+    truth = read_truth(root / "truth.jsonl", len(times), rels, times) if (root / "truth.jsonl").exists() else None
     meta = {}
     if (root / "meta.yaml").exists():
         meta = _load_yaml(root / "meta.yaml") or {}

@@ -9,7 +9,7 @@ import tempfile
 from contextlib import contextmanager
 from pathlib import Path
 
-from runtime.errors import TraceNetError
+from .errors import TraceNetError
 
 
 @contextmanager
