@@ -76,6 +76,7 @@ class Capture:
             self.camera = getattr(src, "camera", None)
             if self.counts["opens"] > 1:
                 self.log(f"camera back: {src.name}")
+            published = self.counts["published"]
             try:
                 self._read_loop(src)
                 backoff = self.retry_initial_s
@@ -86,7 +87,11 @@ class Capture:
                 e = e if isinstance(e, CameraLost) else CameraLost(f"{type(e).__name__}: {e}")
                 self.counts["losses"] += 1
                 self._set_state("lost", str(e))
-                backoff = self.retry_initial_s  # it was working: try again soon, then back off
+                if self.counts["published"] > published:
+                    backoff = self.retry_initial_s  # it was working: reopen at once, then back off
+                else:  # it opens but gives no frame: back off as for a failed open, not a busy loop
+                    self.stop_event.wait(backoff)
+                    backoff = min(backoff * 2, self.retry_max_s)
             finally:
                 try:
                     src.close()

@@ -77,6 +77,13 @@ class CanConfig:
     default_intent: str = "straight"  # what the navigator is taken to want without an intent
 
 
+def no_frame_deadline_ms(cfg: RuntimeConfig) -> float:
+    """How long after the newest frame the daemon covers the controller with a stop: 1.5 frame
+    periods, so that a slow camera (10 fps and under, with the default 100 ms) does not get a
+    stop between every two frames; never shorter than stale_frame_ms."""
+    return max(cfg.deadline.stale_frame_ms, 1.5 * 1000.0 / cfg.camera.fps)
+
+
 CAN_OWN_KEYS = ("send_retries", "reopen_after", "intent_timeout_ms", "default_intent")
 
 
@@ -188,19 +195,41 @@ def _check(cfg: RuntimeConfig) -> None:
         "camera.crop", "must be [x, y, width, height] in whole pixels (or [])")
     need(cfg.camera.fit in ("crop", "stretch"), "camera.fit", "must be crop or stretch")
     need(1 <= cfg.camera.hfov_deg < 180, "camera.hfov_deg", "must be in [1, 180)")
-    need(cfg.camera.lost_after_ms > 0, "camera.lost_after_ms", "must be > 0")
+    # the two gaps between frames must outlast the camera's own frame period, or they fire on
+    # every frame: a fault heartbeat between any two frames, or a k-of-n history never filled
+    period_ms = 1000.0 / cfg.camera.fps
+    need(cfg.camera.lost_after_ms > period_ms, "camera.lost_after_ms",
+         f"must be longer than one frame period ({period_ms:g} ms at [camera] fps = {cfg.camera.fps:g})")
     need(0 < cfg.camera.retry_initial_s <= cfg.camera.retry_max_s, "camera.retry_initial_s",
          "must be > 0 and <= [camera] retry_max_s")
     need(cfg.filter.n >= 1, "filter.n", "must be >= 1")
     need(1 <= cfg.filter.k <= cfg.filter.n, "filter.k", f"must be in [1, [filter] n ({cfg.filter.n})]")
     need(0 < cfg.filter.distance_alpha <= 1, "filter.distance_alpha", "must be in (0, 1]")
-    need(cfg.filter.reset_after_ms > 0, "filter.reset_after_ms", "must be > 0")
+    need(cfg.filter.reset_after_ms > period_ms, "filter.reset_after_ms",
+         f"must be longer than one frame period ({period_ms:g} ms at [camera] fps = {cfg.camera.fps:g})")
     need(cfg.can.send_retries >= 0, "can.send_retries", "must be >= 0")
     need(cfg.can.reopen_after >= 1, "can.reopen_after", "must be >= 1")
     need(cfg.can.intent_timeout_ms > 0, "can.intent_timeout_ms", "must be > 0")
     need(cfg.can.default_intent in INTENTS, "can.default_intent", f"must be one of {', '.join(INTENTS)}")
     need(0 < cfg.heartbeat.rate_hz <= 100, "heartbeat.rate_hz", "must be in (0, 100]")
     need(cfg.deadline.stale_frame_ms > 0, "deadline.stale_frame_ms", "must be > 0")
+    # The controller stops on its own once a message is overdue (RxTimeoutMs in tracenet.dbc).
+    # The daemon must speak before that: a turn command per frame and, when no frame comes, its
+    # own stop after no_frame_deadline_ms; a heartbeat every period.  Otherwise the robot stops
+    # between every two frames (5 fps and under) or the fail-safe, not the daemon, covers a gap.
+    from firmware_bridge.protocol import specs
+
+    turn_ms, beat_ms = specs()["TurnCommand"].timeout_ms, specs()["Heartbeat"].timeout_ms
+    need(cfg.deadline.stale_frame_ms < turn_ms, "deadline.stale_frame_ms",
+         f"must be < {turn_ms} ms, the controller's TurnCommand timeout (tracenet.dbc): "
+         "a stop sent later comes after the controller has stopped on its own")
+    need(no_frame_deadline_ms(cfg) < turn_ms, "camera.fps",
+         f"must be above {1500.0 / turn_ms:g}: the daemon sends a turn command per frame, and a stop "
+         f"1.5 frame periods after the newest, which must come before the controller's {turn_ms} ms "
+         "TurnCommand timeout (tracenet.dbc)")
+    need(1000.0 / cfg.heartbeat.rate_hz < beat_ms, "heartbeat.rate_hz",
+         f"must be above {1000.0 / beat_ms:g} Hz: the controller takes {beat_ms} ms without a heartbeat "
+         "as a timeout (tracenet.dbc)")
     need(cfg.deadline.fault_hold_s >= 1.0 / cfg.heartbeat.rate_hz, "deadline.fault_hold_s",
          f"must be >= one heartbeat period ({1.0 / cfg.heartbeat.rate_hz:g} s), or a heartbeat could miss a fault")
     need(cfg.deadline.model_errors_to_fault >= 1, "deadline.model_errors_to_fault", "must be >= 1")

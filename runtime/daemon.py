@@ -30,7 +30,7 @@ from firmware_bridge.protocol import FAULTS
 
 from .capture import Capture
 from .command import Command, select_command, stop_command
-from .config import RuntimeConfig
+from .config import RuntimeConfig, no_frame_deadline_ms
 from .sdnotify import Notifier
 from .sources import source_factory
 from .stats import LatencyHistogram, RateMeter
@@ -50,10 +50,8 @@ class Daemon:
         self.stop_reason = ""
         self.period = 1.0 / cfg.camera.fps
         self.stale_s = cfg.deadline.stale_frame_ms / 1000.0
-        # No new frame this long after the newest: cover the controller with a stop.  At least
-        # 1.5 frame periods, so that a slow camera (10 fps and under, with the default 100 ms)
-        # does not get a stop between every two frames; never shorter than stale_frame_ms.
-        self.no_frame_s = max(self.stale_s, 1.5 * self.period)
+        # no new frame this long after the newest: cover the controller with a stop
+        self.no_frame_s = no_frame_deadline_ms(cfg) / 1000.0
         self.counts = {"processed": 0, "stale": 0, "model_errors": 0, "prep_errors": 0, "fault_stops": 0,
                        "overruns": 0, "deadline_misses": 0, "loop_errors": 0, "superseded": 0}
         self.latency = LatencyHistogram()  # capture -> turn command on the bus
@@ -78,7 +76,8 @@ class Daemon:
     def health(self, now: float):
         """(state, active fault names) for the heartbeat and STATUS."""
         hold = self.cfg.deadline.fault_hold_s
-        faults = [f for f, t in self._last_fault.items() if now - t <= hold]
+        # a copy: the frame loop adds a fault's first entry while the heartbeat thread reads
+        faults = [f for f, t in list(self._last_fault.items()) if now - t <= hold]
         cap = self.capture
         # "opening" is a fault once the first try failed (camera absent at start), not before
         lost = cap is not None and (cap.state == "lost" or (cap.state == "opening" and cap.counts["open_failures"])

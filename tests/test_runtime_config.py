@@ -116,3 +116,61 @@ def test_cli_prints_one_line_error_and_exits_1(tmp_path):
     assert r.returncode == 1
     lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
     assert lines == [f"error: {p}: [filter] k = 7 must be in [1, [filter] n (5)]"]
+
+
+def test_check_refuses_a_calibration_the_daemon_would_refuse(tmp_path, capsys):
+    """`tracenet run --check` must fail where the daemon would fail at start: a [camera]
+    calibration that is missing or unreadable (else the service restarts until systemd gives up
+    after a check that said "configuration valid")."""
+    from tests.model_factory import save_model
+    from tracenet.cli import main
+
+    model = save_model(tmp_path / "m.onnx", height=256, width=384)
+    p = tmp_path / "runtime.toml"
+    p.write_text(f'[model]\npath = "{model}"\nwarmup_runs = 1\n[camera]\ncalibration = "nope/camera.yaml"\n')
+    assert main(["run", "--config", str(p), "--check"]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and "camera.yaml" in err and "missing file" in err
+
+
+@pytest.mark.parametrize("text, key", [
+    # 3 fps: 333 ms between frames, over the default lost_after_ms (250): the heartbeat would say
+    # fault, camera_lost between every two frames (and the controller stops on it)
+    ("[camera]\nfps = 3.0\n", "[camera] lost_after_ms"),
+    # 25 fps with a 30 ms reset: every gap (40 ms) clears the k-of-n history, so k = 3 is never
+    # reached and the robot never drives
+    ("[filter]\nreset_after_ms = 30.0\n", "[filter] reset_after_ms"),
+    ("[camera]\nfps = 3.0\nlost_after_ms = 500.0\n", "[filter] reset_after_ms"),
+])
+def test_timeouts_shorter_than_a_frame_period_are_refused(tmp_path, text, key):
+    """lost_after_ms and reset_after_ms are gaps between frames: one shorter than the camera's
+    own frame period fires on every frame, so it is refused at load, naming the key."""
+    p = tmp_path / "runtime.toml"
+    p.write_text(text)
+    with pytest.raises(ConfigError) as e:
+        load_config(p)
+    assert key in str(e.value) and "frame period" in str(e.value)
+    p.write_text("[camera]\nfps = 8.0\n")  # 125 ms: the defaults (250, 300 ms) still fit
+    load_config(p)
+
+
+@pytest.mark.parametrize("text, key, says", [
+    # one turn command per frame: at 5 fps the next comes exactly at the controller's 200 ms
+    # timeout, so the robot stops between every two frames
+    ("[camera]\nfps = 5.0\n", "[camera] fps", "must be above 7.5"),
+    # 7 fps: the daemon's stop for a missing frame (1.5 periods, 214 ms) comes after the fail-safe's
+    ("[camera]\nfps = 7.0\n", "[camera] fps", "TurnCommand timeout"),
+    ("[deadline]\nstale_frame_ms = 200.0\n", "[deadline] stale_frame_ms", "must be < 200 ms"),
+    ("[heartbeat]\nrate_hz = 3.0\n", "[heartbeat] rate_hz", "must be above 3.33333 Hz"),
+])
+def test_settings_that_leave_the_controller_to_time_out_are_refused(tmp_path, text, key, says):
+    """The controller stops on its own when a message is overdue (RxTimeoutMs, tracenet.dbc):
+    the daemon's commands, its stop for a missing frame and its heartbeat must come sooner."""
+    p = tmp_path / "runtime.toml"
+    p.write_text(text)
+    with pytest.raises(ConfigError) as e:
+        load_config(p)
+    assert key in str(e.value) and says in str(e.value)
+    p.write_text("[camera]\nfps = 7.6\n[heartbeat]\nrate_hz = 3.4\n[deadline]\nstale_frame_ms = 190.0\n"
+                 "fault_hold_s = 1.0\n")
+    load_config(p)   # just inside every bound

@@ -321,11 +321,12 @@ def test_python_can_own_configuration_is_honoured(tmp_path, model, monkeypatch):
 
 
 def test_a_slow_camera_gets_no_stop_between_frames(tmp_path, model):
-    """5 fps (200 ms between frames, the default stale_frame_ms 100): the no-fresh-frame deadline
-    is 1.5 frame periods, so the controller sees one command per frame and no stop between them;
-    a frame's own age is still held to stale_frame_ms (none is stale here)."""
+    """8 fps (125 ms between frames, the default stale_frame_ms 100; the slowest the config
+    allows is above 7.5): the no-fresh-frame deadline is 1.5 frame periods, so the controller sees
+    one command per frame and no stop between them; a frame's own age is still held to
+    stale_frame_ms (none is stale here)."""
     ch = channel_name()
-    cfg = make_config(model, drive(tmp_path / "d", [{"straight": STRAIGHT}] * 12, fps=5.0), ch, camera={"fps": 5.0})
+    cfg = make_config(model, drive(tmp_path / "d", [{"straight": STRAIGHT}] * 12, fps=8.0), ch, camera={"fps": 8.0})
     tap = BusTap(ch, intent="straight")
     try:
         tap.wait_for(lambda: tap.of("NavigatorIntent") is not None, what="tap")

@@ -280,3 +280,29 @@ def test_capture_survives_errors_other_than_a_lost_camera(tmp_path):
     finally:
         cap.stop()
     assert any("PermissionError" in m for m in logs) and any("OSError" in m and "Input/output" in m for m in logs)
+
+
+def test_a_source_that_opens_but_never_reads_backs_off(tmp_path):
+    """A camera that opens and then fails its first read (a half-unplugged USB device, a drive
+    log whose images are gone) is retried with backoff like one that does not open: not
+    reopened in a busy loop that takes the inference core and floods the journal."""
+    stop = threading.Event()
+
+    class Broken:
+        name, camera = "broken", None
+
+        def read(self):
+            raise CameraLost("broken: read failed")
+
+        def close(self):
+            pass
+
+    logs = []
+    cap = Capture(Broken, stop, 0.05, 0.2, logs.append).start()
+    try:
+        time.sleep(0.5)
+    finally:
+        cap.stop()
+    # waits of 0.05, 0.1, 0.2, 0.2 ...: a handful of opens in 0.5 s, not thousands
+    assert cap.state == "lost" and 2 <= cap.counts["opens"] <= 6, cap.counts
+    assert sum("camera back" in m for m in logs) <= 5

@@ -300,3 +300,23 @@ def test_install_service_warns_when_protecthome_hides_the_python(tmp_path):
     (venv / "pyvenv.cfg").write_text("home = /usr/bin\n")
     assert hidden_python(venv) == ""
     assert hidden_python("/root/x") == "/root/x" and hidden_python("/rooted") == ""
+
+
+def test_install_service_leaves_the_pin_of_a_kept_config_that_loads_another_model(tmp_path):
+    """A kept runtime.toml whose [model] path is not the installed file: pinning the new model's
+    hash on the file it does load would make the daemon refuse that file at start."""
+    from runtime.config import load_config
+    from runtime.inference import sha256_file
+
+    other = save_model(tmp_path / "other.onnx", height=256, width=384)
+    root = tmp_path / "root"
+    conf = root / "etc/tracenet/runtime.toml"
+    conf.parent.mkdir(parents=True)
+    conf.write_text(f'[model]\npath = "{other}"\nsha256 = "{sha256_file(other)}"\n')
+    r = subprocess.run([sys.executable, "-m", "tracenet.cli", "install-service", "--root", str(root), "--venv",
+                        sys.prefix, "--model", str(save_model(tmp_path / "new.onnx", height=256, width=320))],
+                       cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert load_config(conf).model.sha256 == sha256_file(other)   # still the file it loads
+    assert f"its [model] path is {other}, not the model just installed" in r.stdout
+    assert "pin updated" not in r.stdout

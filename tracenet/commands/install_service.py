@@ -14,6 +14,18 @@ It runs nothing as root; it prints the systemctl steps to finish.
 HELP = "install the runtime daemon as a systemd service (venv, config, units)"
 
 
+MODEL_PATH = "/var/lib/tracenet/model.onnx"  # where --model installs the file (runtime.toml's default path)
+
+
+def _kept_model_path(config_path) -> str:
+    """The [model] path a kept runtime.toml loads, as the daemon reads it (relative paths
+    resolved, the default where the line is left out); a config the daemon would refuse is
+    refused here too, naming the key."""
+    from runtime.config import load_config
+
+    return str(load_config(config_path).model.path)
+
+
 def add_arguments(p):
     p.add_argument("--root", default="/", help="install into this root folder (staging/tests; default /)")
     p.add_argument("--prefix", default="/opt/tracenet", help="where the venv lives on the robot (default %(default)s)")
@@ -113,7 +125,7 @@ def run(args) -> int:
     if args.model:
         from runtime.inference import sha256_file
 
-        dest = _stage(root, "/var/lib/tracenet/model.onnx")
+        dest = _stage(root, MODEL_PATH)
         dest.parent.mkdir(parents=True, exist_ok=True)
         from runtime.files import atomic_path
 
@@ -123,7 +135,11 @@ def run(args) -> int:
         pin = f'sha256 = "{sha256_file(dest)}"'
         text = re.sub(r'(?m)^sha256 = ""', pin, text, count=1)
     if config_path.exists() and not args.force:
-        if args.model:  # the kept config must pin the model just installed, or the daemon refuses it
+        loads = _kept_model_path(config_path) if args.model else MODEL_PATH
+        if loads != MODEL_PATH:  # a pin of the new model on the file it loads would stop the daemon
+            print(f"config: {config_path} kept; its [model] path is {loads}, not the model just installed "
+                  f"at {MODEL_PATH}, so its pin was left as it is (set path = \"{MODEL_PATH}\" to run the new model)")
+        elif args.model:  # the kept config must pin the model just installed, or the daemon refuses it
             # any TOML spelling of the key (sha256="..", '..', indented, spaces around '=')
             any_pin = r'''(?m)^[ \t]*sha256[ \t]*=[ \t]*("[^"\n]*"|'[^'\n]*')'''
             kept, n = re.subn(any_pin, pin, config_path.read_text(), count=1)

@@ -34,6 +34,10 @@ def run(args) -> int:
 
         m = cfg.model
         s = ModelSession(m.path, m.threads, m.providers, m.sha256, None, m.warmup_runs)
+        if cfg.camera.calibration:  # the daemon reads it at start, after the model: refuse it here too
+            from runtime.drivelog import read_camera
+
+            read_camera(cfg.camera.calibration)
         print(f"{args.config}: configuration valid; model {m.path} loads ({s.width}x{s.height} "
               f"{s.layout.input.layout}, classes {', '.join(s.layout.classes)})")
         return 0
