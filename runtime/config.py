@@ -184,7 +184,9 @@ def _check(cfg: RuntimeConfig) -> None:
          "must be 64 hex digits (or empty for no pin)")
     need(len(cfg.model.providers) >= 1 and all(isinstance(p, str) for p in cfg.model.providers),
          "model.providers", "must list at least one provider name")
-    need(cfg.model.threshold < 1.0, "model.threshold", "must be < 1 (or negative for the model's own)")
+    # 0 would be no threshold at all: every sigmoid is >= 0, so every direction always drivable
+    need(cfg.model.threshold < 0.0 or 0.0 < cfg.model.threshold < 1.0, "model.threshold",
+         "must be in (0, 1) (or negative for the model's own)")
     need(cfg.camera.kind in ("auto", "v4l2", "video", "images", "drive"), "camera.kind",
          "must be one of auto, v4l2, video, images, drive")
     need(0 < cfg.camera.fps <= 240, "camera.fps", "must be in (0, 240]")

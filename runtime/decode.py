@@ -5,7 +5,8 @@ is exactly what is driven.  Per class k: probability = sigmoid(max over the atte
 (global max pooling, as in training); the class exists if probability >= threshold; the
 attention centre is the argmax cell; the distance is read from the distance map at the
 column of the standard view centred on that attention centre (last row: the view reaches
-the image bottom).
+the image bottom).  A non-finite max logit or distance decodes to NaN (the class does not exist),
+so that the runtime stops on it instead of driving on sigmoid(inf) = 1 or a clipped inf.
 """
 from __future__ import annotations
 
@@ -29,6 +30,19 @@ class Affordance:
 
 def _sigmoid(x):
     return 1.0 / (1.0 + np.exp(-x))
+
+
+def _probability(logit) -> float:
+    """sigmoid of the max logit; NaN for a non-finite one: sigmoid(inf) = 1 would make a broken
+    model's output a certain direction, and NaN is what the daemon's finiteness check stops on
+    (NaN >= threshold is False, so it never exists either)."""
+    return float(_sigmoid(logit)) if np.isfinite(logit) else float("nan")
+
+
+def _distance(raw, max_distance_m: float) -> float:
+    """The distance clipped to [0, max]; NaN for a non-finite one, which clipping would turn
+    into a plausible 0 m or max_distance_m."""
+    return float(np.clip(raw, 0.0, max_distance_m)) if np.isfinite(raw) else float("nan")
 
 
 def distance_column(u: float, layout: ModelLayout, n_cols: int) -> int:
@@ -64,9 +78,9 @@ def decode(attention: np.ndarray, distance: np.ndarray, layout: ModelLayout, thr
     best = flat.argmax(axis=1)
     for c, name in enumerate(layout.classes):
         i, j = divmod(int(best[c]), attention.shape[2])
-        p = float(_sigmoid(flat[c, best[c]]))
+        p = _probability(flat[c, best[c]])
         u, v = j * a.stride + a.offset, i * a.stride + a.row_offset
         col = distance_column(u, layout, distance.shape[2])
-        dist = float(np.clip(distance[c, -1, col], 0.0, layout.max_distance_m))
+        dist = _distance(distance[c, -1, col], layout.max_distance_m)
         out.append(Affordance(name, p >= thr, p, float(u), float(v), (i, j), dist))
     return out

@@ -5,7 +5,7 @@ and evaluation parse them by name, one parse function per head, and hard-code no
 (the idea of openpilot modeld's output_slices).
 
     tracenet.format        "1"
-    tracenet.classes       ["straight", "left", "right"]    order of the K channels
+    tracenet.classes       ["straight", "left", "right"]    order of the K channels (each name once)
     tracenet.input         {"height", "width", "color": "RGB", "layout": "NHWC-uint8" | "NCHW-float",
                             "mean": [3], "std": [3],        (mean/std apply to 0..1 pixels)
                             "photometric_norm": "none" | "standardise" | "grey_world"}
@@ -118,10 +118,19 @@ def _load(meta: dict, key: str):
         raise ModelMetadataError(f"model metadata '{key}' is not valid JSON") from None
 
 
+def _int(v, what: str) -> int:
+    """An integer that is really one: int() would truncate 16.5 to 16 and take true as 1."""
+    if isinstance(v, str):
+        return int(v)  # "16" as before; "16.5" is a ValueError
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v != int(v):
+        raise ValueError(f"{what} must be an integer, got {v!r}")
+    return int(v)
+
+
 def parse_input(meta: dict) -> InputSpec:
     d = _load(meta, "tracenet.input")
     try:
-        spec = InputSpec(int(d["height"]), int(d["width"]), str(d.get("color", "RGB")),
+        spec = InputSpec(_int(d["height"], "height"), _int(d["width"], "width"), str(d.get("color", "RGB")),
                          str(d.get("layout", "NCHW-float")), tuple(map(float, d["mean"])),
                          tuple(map(float, d["std"])), str(d.get("photometric_norm", "none")))
     except (KeyError, TypeError, ValueError) as e:
@@ -151,7 +160,7 @@ def _check_head(key: str, head):
 def parse_attention_head(meta: dict) -> AttentionHead:
     d = _load(meta, "tracenet.head.attention")
     try:
-        head = AttentionHead(str(d["output"]), int(d["stride"]), float(d["offset"]), _offset_y(d))
+        head = AttentionHead(str(d["output"]), _int(d["stride"], "stride"), float(d["offset"]), _offset_y(d))
     except (KeyError, TypeError, ValueError) as e:
         raise ModelMetadataError(f"model metadata 'tracenet.head.attention' is malformed ({e})") from None
     return _check_head("tracenet.head.attention", head)
@@ -160,8 +169,8 @@ def parse_attention_head(meta: dict) -> AttentionHead:
 def parse_distance_head(meta: dict) -> DistanceHead:
     d = _load(meta, "tracenet.head.distance")
     try:
-        head = DistanceHead(str(d["output"]), int(d["stride"]), float(d["offset"]),
-                            (int(d["window"][0]), int(d["window"][1])), _offset_y(d))
+        head = DistanceHead(str(d["output"]), _int(d["stride"], "stride"), float(d["offset"]),
+                            (_int(d["window"][0], "window"), _int(d["window"][1], "window")), _offset_y(d))
     except (KeyError, TypeError, ValueError, IndexError) as e:
         raise ModelMetadataError(f"model metadata 'tracenet.head.distance' is malformed ({e})") from None
     return _check_head("tracenet.head.distance", head)
@@ -179,6 +188,17 @@ def _number(meta: dict, key: str, ok, what: str) -> float:
     return x
 
 
+def _check_classes(classes: list):
+    """Each channel one of the CAN contract's directions, once: the filter, the command and the
+    affordance frames go by name, so a repeated name would drive one channel as another and an
+    unknown one would fail every frame at the packer instead of once at start."""
+    from firmware_bridge.protocol import BRANCHES
+
+    if len(set(classes)) != len(classes) or not set(classes) <= set(BRANCHES):
+        raise ModelMetadataError(f"model metadata 'tracenet.classes' is {classes}: each name must be one of "
+                                 f"{', '.join(BRANCHES)}, at most once")
+
+
 def parse_layout(meta: dict) -> ModelLayout:
     """Parse an ONNX file's metadata_props (a str -> str dict) into a ModelLayout."""
     missing = [k for k in REQUIRED_KEYS if k not in meta]
@@ -189,10 +209,12 @@ def parse_layout(meta: dict) -> ModelLayout:
     classes = _load(meta, "tracenet.classes")
     if not isinstance(classes, list) or not classes or not all(isinstance(c, str) for c in classes):
         raise ModelMetadataError("model metadata 'tracenet.classes' must be a list of names")
+    _check_classes(classes)
     prov = _load(meta, "tracenet.provenance") if "tracenet.provenance" in meta else {}
     if not isinstance(prov, dict):
         raise ModelMetadataError("model metadata 'tracenet.provenance' must be a JSON object")
-    threshold = _number(meta, "tracenet.threshold", lambda x: 0.0 <= x < 1.0, "must be a probability in [0, 1)")
+    # 0 is no threshold at all (every sigmoid is >= 0: every direction always drivable), 1 is never met
+    threshold = _number(meta, "tracenet.threshold", lambda x: 0.0 < x < 1.0, "must be a probability in (0, 1)")
     max_distance = _number(meta, "tracenet.max_distance_m", lambda x: x > 0.0, "must be a positive number of metres")
     return ModelLayout(tuple(classes), parse_input(meta), parse_attention_head(meta), parse_distance_head(meta),
                        threshold, max_distance, prov)

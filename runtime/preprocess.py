@@ -66,9 +66,13 @@ def apply_plan(frame: np.ndarray, plan: Plan) -> np.ndarray:
 
 
 def pinhole(width: int, height: int, hfov_deg: float) -> Camera:
-    """A distortion-free camera with this horizontal field of view, default mounting."""
+    """A distortion-free camera with this horizontal field of view, default mounting.
+
+    Pixel centres are at integers (camera.resized_K): the image spans -0.5 .. width - 0.5, so the
+    optical axis is at (width - 1) / 2 and the field of view reaches the outer edges."""
     f = (width / 2.0) / math.tan(math.radians(hfov_deg) / 2.0)
-    return Camera(width, height, np.array([[f, 0, width / 2.0], [0, f, height / 2.0], [0, 0, 1]]))
+    cx, cy = (width - 1) / 2.0, (height - 1) / 2.0
+    return Camera(width, height, np.array([[f, 0, cx], [0, f, cy], [0, 0, 1]]))
 
 
 def transform_camera(cam: Camera, frame_w: int, frame_h: int, plan: Plan) -> Camera:

@@ -46,3 +46,21 @@ def test_every_planned_command_parses(tmp_path, small):
     for st in plan(tmp_path, small):
         args = parser.parse_args(st.args)
         assert args.command == st.args[0]
+
+
+def test_a_stage_that_failed_is_not_skipped_on_its_old_stamp(tmp_path):
+    """A stage redone after its upstream changed, and failing, must not be taken as current on the
+    next run because of the stamp its earlier success left: its outputs are the old upstream's."""
+    a, b = make_drive(tmp_path / "a"), make_drive(tmp_path / "b")
+    out = tmp_path / "out"
+
+    def chain(quick):
+        return [Stage("up", ["check", str(a), *(["--quick"] if quick else [])], [a / "poses.txt"]),
+                Stage("down", ["check", "--quick", str(b)], [b / "images.txt"])]
+
+    run_stages(out, chain(True))
+    (b / "poses.txt").write_text("not a pose file\n")   # the downstream stage now fails
+    with pytest.raises(RuntimeError, match="stage 'down' failed"):
+        run_stages(out, chain(False))                   # upstream redone, downstream fails
+    with pytest.raises(RuntimeError, match="stage 'down' failed"):
+        run_stages(out, chain(False))                   # upstream current: downstream is still not

@@ -68,6 +68,7 @@ def test_round_trip_through_toml():
     ("[camera]\nstereo_side_by_side = 1\n", "[camera] stereo_side_by_side"),
     ("[model]\nthreads = 1.5\n", "[model] threads"),
     ("[model]\nsha256 = 'abc'\n", "[model] sha256"),
+    ("[model]\nthreshold = 0.0\n", "[model] threshold"),   # every direction always drivable
     ("[heartbeat]\nrate_hz = 0\n", "[heartbeat] rate_hz"),
     ("[deadline]\nstale_frame_ms = -1\n", "[deadline] stale_frame_ms"),
     ("[can]\ndefault_intent = 'up'\n", "[can] default_intent"),

@@ -19,6 +19,7 @@ DIST = json.loads(BASE["tracenet.head.distance"])
     ("tracenet.threshold", '"high"'),          # was a bare ValueError
     ("tracenet.threshold", "NaN"),             # was accepted: p >= NaN is never true, nothing ever exists
     ("tracenet.threshold", "5"),               # was accepted: nothing ever exists
+    ("tracenet.threshold", "0"),               # was accepted: sigmoid >= 0 always, every direction drivable
     ("tracenet.max_distance_m", "null"),       # was a bare TypeError
     ("tracenet.max_distance_m", "-1"),         # was accepted: every distance clipped to -1 m
     ("tracenet.input", json.dumps({**INPUT, "mean": [0.4, 0.4]})),     # was a ValueError in ModelSession
@@ -28,6 +29,15 @@ DIST = json.loads(BASE["tracenet.head.distance"])
     ("tracenet.head.attention", json.dumps({**ATT, "offset": float("nan")})),  # was accepted: u, v NaN
     ("tracenet.head.distance", json.dumps({**DIST, "window": [0, 224]})),
     ("tracenet.provenance", "[1, 2]"),
+    # was accepted: the left channel decoded, filtered and driven as a second "straight"
+    ("tracenet.classes", '["straight", "straight", "right"]'),
+    # was accepted: every frame then failed at the CAN packer (a stop each frame), not at start
+    ("tracenet.classes", '["straight", "left", "rigth"]'),
+    # were truncated by int(): 16.5-px cells decoded on a 16-px grid, a 314.7-row input fed 314 rows
+    ("tracenet.head.attention", json.dumps({**ATT, "stride": 16.5})),
+    ("tracenet.head.distance", json.dumps({**DIST, "window": [224.5, 224]})),
+    ("tracenet.input", json.dumps({**INPUT, "height": 256.7})),
+    ("tracenet.input", json.dumps({**INPUT, "width": True})),
 ])
 def test_bad_values_are_metadata_errors(key, value):
     with pytest.raises(ModelMetadataError, match=key.replace(".", r"\.")):

@@ -138,3 +138,26 @@ def test_daemon_refuses_bad_model_with_one_line_and_exit_1(tmp_path, case):
     assert beats and beats[-1].state == "fault" and "model_error" in beats[-1].faults
 
 
+
+
+@pytest.mark.parametrize("where, value", [("attention", np.inf), ("distance", np.inf), ("distance", -np.inf),
+                                          ("attention", np.nan), ("distance", np.nan)])
+def test_non_finite_model_outputs_decode_to_non_finite_not_to_a_drivable_direction(where, value):
+    """A broken model's inf must reach the daemon's finiteness check (a stop), not be turned into
+    probability 1 (sigmoid(inf)) or a 15 m / 0 m distance (np.clip(+-inf))."""
+    import math
+
+    from runtime.decode import decode
+    from tests.model_factory import tiny_layout
+
+    lay = tiny_layout(H, W)
+    att = np.full((3, H // 16, W // 16), -5.0, np.float32)
+    att[0, 5, 7] = 5.0  # straight exists, well inside the image
+    dist = np.full((3, H // 16 - 13, W // 16 - 13), 7.0, np.float32)
+    (att if where == "attention" else dist)[0, ...] = value
+    straight = decode(att, dist, lay)[0]
+    assert not (math.isfinite(straight.probability) and math.isfinite(straight.distance_m))
+    if where == "attention":  # a logit that is not a number says nothing exists, for scoring too
+        assert not straight.exists and math.isnan(straight.probability)
+    else:
+        assert math.isnan(straight.distance_m)

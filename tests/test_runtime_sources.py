@@ -217,7 +217,24 @@ def test_camera_follows_the_crop_and_resize():
         assert cm.bearing_deg(uu, vv) == pytest.approx(cam.bearing_deg(u, v), abs=1e-6)
     level = pinhole(1280, 720, 90.0)
     level.rpy = np.zeros(3)
-    assert level.bearing_deg(0.0) == pytest.approx(45.0, abs=1e-6)  # left edge of a level 90-degree camera
+    assert level.bearing_deg(-0.5) == pytest.approx(45.0, abs=1e-6)  # left edge of a level 90-degree camera
+
+
+def test_the_default_pinhole_looks_straight_ahead_through_the_image_centre():
+    """Pixel centres are at integers (camera.resized_K, the synthetic campus's camera), so a W-px
+    image spans -0.5 .. W - 0.5: its centre column (W - 1) / 2 is the optical axis and the field of
+    view is edge to edge.  The principal point at W / 2 put every bearing half a pixel off
+    (at 628 px and 90 degrees: 0.09 degrees, nine steps of the CAN signal)."""
+    from train.sim.campus import default_camera
+
+    level = pinhole(628, 314, 90.0)
+    level.rpy = np.zeros(3)
+    assert level.bearing_deg(313.5, 156.5) == pytest.approx(0.0, abs=1e-9)
+    assert level.bearing_deg(-0.5) == pytest.approx(45.0, abs=1e-9)      # the left edge, not pixel 0's centre
+    assert level.bearing_deg(627.5) == pytest.approx(-45.0, abs=1e-9)
+    sim = default_camera(628, 314)
+    same = pinhole(628, 314, float(np.degrees(2 * np.arctan(314 / sim.K[0, 0]))))
+    np.testing.assert_allclose(same.K, sim.K, atol=1e-9)
 
 
 @pytest.mark.parametrize("crop, size", [(None, (640, 320)), ((100, 40, 900, 450), (300, 150)),

@@ -96,6 +96,9 @@ def run_stages(out: Path, stages, fresh: bool = False, python=sys.executable) ->
             print(f"[{st.name}] up to date, skipped", flush=True)
             continue
         print(f"[{st.name}] tracenet {' '.join(st.args)}", flush=True)
+        # the old stamp goes first: a run that fails now must not leave it vouching for outputs
+        # of an older upstream (the next run would skip this stage on it)
+        stamp.unlink(missing_ok=True)
         st.log = out / "logs" / f"{st.name}.log"
         st.log.parent.mkdir(parents=True, exist_ok=True)
         t0 = time.time()
