@@ -78,7 +78,23 @@ class ModelSession:
             except Exception as e:  # noqa: BLE001
                 raise ModelError(f"{self.path}: warm-up inference at {self.width}x{self.height} failed: "
                                  f"{str(e).splitlines()[0] if str(e) else type(e).__name__}") from None
+        self._check_maps(att.shape, dist.shape)
         self.attention_shape, self.distance_shape = att.shape, dist.shape
+
+    def _check_maps(self, att, dist):
+        """The warm-up's maps against the metadata: K channels each, one attention cell per
+        `stride` pixels (the graph may round the frame up or down to whole cells), and the
+        distance map one window (in cells) narrower and lower.  A wrong stride or window would
+        decode every centre on the wrong grid and clamp every distance column, silently."""
+        a, d, k = self.layout.attention, self.layout.distance, len(self.layout.classes)
+        ok = (len(att) == 4 and len(dist) == 4 and att[:2] == (1, k) and dist[:2] == (1, k)
+              and abs(att[2] - self.height / a.stride) < 1 and abs(att[3] - self.width / a.stride) < 1
+              and (dist[2], dist[3]) == (att[2] - d.window[0] // d.stride + 1, att[3] - d.window[1] // d.stride + 1))
+        if not ok:
+            raise ModelError(f"{self.path}: warm-up at {self.width}x{self.height} gave maps of the wrong shape: "
+                             f"attention {tuple(att)}, distance {tuple(dist)}; the metadata ({k} classes, stride "
+                             f"{a.stride}, window {d.window[1]}x{d.window[0]}) wants attention (1, {k}, "
+                             f"~{self.height / a.stride:g}, ~{self.width / a.stride:g}) and distance one window narrower")
 
     def _check_io(self):
         inputs = self.session.get_inputs()

@@ -197,7 +197,11 @@ def test_the_centre_head_exports_as_the_decoder_reads_it(tmp_path):
         with torch.no_grad():
             out = net(to_tensor([img], net.cfg.mean, net.cfg.std))
         assert np.allclose(att.max(axis=(2, 3)), out["attention"].amax(dim=(2, 3)).numpy(), atol=1e-4)
-        assert (att[0].reshape(3, -1).argmax(1) == out["centre"][0].flatten(1).argmax(1).numpy()).all()
+        # the centre map's argmax cell: that cell, or one tied with it to float noise (a random
+        # net's maps are nearly flat: on an avx512 CPU two cells 6e-8 apart swapped order)
+        centre = out["centre"][0].flatten(1).numpy()                                  # (K, h*w)
+        picked = np.take_along_axis(centre, att[0].reshape(3, -1).argmax(1)[:, None], 1)[:, 0]
+        assert np.allclose(picked, centre.max(1), rtol=0, atol=1e-6)
 
 
 def test_row_position_exports_and_matches_torch_at_every_size(tmp_path):

@@ -161,3 +161,16 @@ def test_non_finite_model_outputs_decode_to_non_finite_not_to_a_drivable_directi
         assert not straight.exists and math.isnan(straight.probability)
     else:
         assert math.isnan(straight.distance_m)
+
+
+@pytest.mark.parametrize("head, value, why", [
+    # stride 8 on a stride-16 graph: every centre on a grid twice too fine, half the frame unreached
+    ("tracenet.head.attention", {"output": "attention", "stride": 8, "offset": 3.5}, "stride 8"),
+    # a 160-px window on the graph's 224-px distance head: every distance column read off by 4 cells
+    ("tracenet.head.distance", {"output": "distance", "stride": 16, "offset": 7.5, "window": [160, 160]},
+     "window 160x160"),
+])
+def test_maps_that_do_not_fit_the_metadata_are_refused_at_start(tmp_path, head, value, why):
+    path = save_model(tmp_path / "m.onnx", height=H, width=W, metadata={head: json.dumps(value)})
+    with pytest.raises(ModelError, match=rf"maps of the wrong shape: .*{why}"):
+        ModelSession(path)
