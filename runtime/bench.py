@@ -232,6 +232,7 @@ def run_bench(opts: BenchOptions) -> dict:
 
     procs = []
     notify = NotifyListener()
+    previous_term = _sigterm_unwinds()
     try:
         bridge, url = spawn_loopback_bridge()
         procs.append(bridge)
@@ -303,6 +304,8 @@ def run_bench(opts: BenchOptions) -> dict:
         notify.close()
         if pulled.is_symlink() and not camera.exists():
             os.rename(pulled, camera)
+        if previous_term is not None:
+            signal.signal(signal.SIGTERM, previous_term)
 
     result = analyse(out, drive, fps, t_ready, t_pull, t_back, t_term, t_exit, rc, sampler, cpu, cpu_all,
                      notify.messages)
@@ -313,6 +316,24 @@ def run_bench(opts: BenchOptions) -> dict:
     atomic_write_text(out / "bench.json", json.dumps(result, indent=1))
     atomic_write_text(out / "bench.md", report_markdown(result))
     return result
+
+
+class BenchTerminated(TraceNetError):
+    """The bench itself got SIGTERM."""
+
+
+def _on_sigterm(signum, frame):
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)  # a second SIGTERM must not cut the clean-up short
+    raise BenchTerminated("stopped by SIGTERM (the daemon, the controller and the bridge were stopped)")
+
+
+def _sigterm_unwinds():
+    """SIGTERM raises, so that run_bench's finally stops the three processes: Python's default
+    action ends the bench at once and leaves them running (the daemon sending commands for ever).
+    Returns the previous handler, or None off the main thread (where none can be set)."""
+    if threading.current_thread() is not threading.main_thread():
+        return None
+    return signal.signal(signal.SIGTERM, _on_sigterm)
 
 
 def _wait_until(t, proc):
@@ -340,7 +361,8 @@ def analyse(out, drive, fps, t_ready, t_pull, t_back, t_term, t_exit, rc, sample
     n = len(drive)
     dropped = 0
     for a, b in zip(steady, steady[1:]):
-        if in_fault(a["capture"]) or in_fault(b["capture"]) or b["capture"] - a["capture"] > 1.0:
+        # only the gap across the pull is not a drop; a stall in steady state is, however long
+        if t_pull is not None and a["capture"] < t_pull <= b["capture"]:
             continue
         dropped += (b["index"] - a["index"]) % n - 1
     # fps over the steady windows (before the pull, and from 1 s after the camera came back)

@@ -1,6 +1,7 @@
 """`tracenet bench`, short: daemon, controller and CAN bridge as three processes; the camera pulled
 and plugged back; the numbers it reports are checked against what must hold on any machine."""
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -46,3 +47,105 @@ def test_bench_without_the_source_tree_names_the_option_to_pass(tmp_path, monkey
         bench.generated_drive(tmp_path / "d")
     with pytest.raises(TraceNetError, match=r"no --model given .* pass --model MODEL.onnx"):
         bench.tiny_model(tmp_path / "m.onnx", heavy=False)
+
+
+def _bench_args(tmp_path, **over):
+    import argparse
+
+    base = dict(model=None, drive=None, seconds=3.0, pull_at=None, pull_for=2.0, threads=1, heavy=False,
+                out=str(tmp_path / "b"))
+    return argparse.Namespace(**{**base, **over})
+
+
+def test_default_half_way_pull_must_also_end_before_the_run(tmp_path, monkeypatch):
+    """The default pull (half-way) is checked like an explicit --pull-at: 3 s with a 2 s pull would
+    plug the camera back only after the run ended, so the report could show no recovery."""
+    import pytest
+
+    import runtime.bench
+    from tracenet.commands import bench as cmd
+
+    monkeypatch.setattr(runtime.bench, "run_bench", lambda opts: pytest.fail("ran a bench it should refuse"))
+    with pytest.raises(ValueError, match=r"--pull-at \+ --pull-for must end before --seconds"):
+        cmd.run(_bench_args(tmp_path, seconds=3.0))
+    with pytest.raises(ValueError, match=r"--pull-for must be positive"):
+        cmd.run(_bench_args(tmp_path, seconds=20.0, pull_for=-1.0))
+
+
+def _analyse_frames(tmp_path, frames, t_pull=None, t_back=None, n=1000):
+    import types
+
+    from runtime import bench
+
+    (tmp_path / "frames.jsonl").write_text("".join(json.dumps(f) + "\n" for f in frames))
+    drive = type("Drive", (), {"truth": None, "__len__": lambda self: n})()
+    sampler = types.SimpleNamespace(samples=[], hwm_mb=0.0)
+    t_term = frames[-1]["sent"] + 0.1
+    return bench.analyse(tmp_path, drive, 25.0, 0.0, t_pull, t_back, t_term, t_term + 0.1, 0, sampler,
+                         float("nan"), float("nan"), [])
+
+
+def test_a_stall_longer_than_a_second_counts_its_frames_as_dropped(tmp_path):
+    """A daemon that stops processing for 1.6 s in steady state dropped those 40 frames; only the
+    gap across the camera pull is not a drop."""
+    def frame(i):
+        return {"index": i, "capture": i * 0.04, "sent": i * 0.04 + 0.01, "counter": i % 15, "wanted": "straight",
+                "command": "straight"}
+
+    stalled = [frame(i) for i in range(300) if not 100 <= i < 140]
+    assert _analyse_frames(tmp_path, stalled)["steady"]["dropped"] == 40
+    # the same with the camera pulled from 8 s to 9 s: the frames missed while it was gone are not drops
+    pulled = [f for f in stalled if not 8.0 <= f["capture"] < 9.0]
+    r = _analyse_frames(tmp_path, pulled, t_pull=8.0, t_back=9.0)
+    assert r["steady"]["dropped"] == 40
+
+
+def _children(pid):
+    """Pids whose parent is `pid` (from /proc)."""
+    out = []
+    for d in Path("/proc").iterdir():
+        try:
+            if d.name.isdigit() and int((d / "stat").read_text().rsplit(")", 1)[1].split()[1]) == pid:
+                out.append(int(d.name))
+        except (OSError, IndexError, ValueError):
+            pass
+    return out
+
+
+def _alive(pid):
+    try:
+        return (Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]) != "Z"
+    except OSError:
+        return False
+
+
+def test_sigterm_to_the_bench_stops_its_three_processes(tmp_path):
+    """`tracenet bench` ended by SIGTERM (a CI timeout, systemd, kill) must not leave the bridge, the
+    controller and the daemon running: the daemon would go on sending turn commands forever."""
+    import signal
+    import time
+
+    out = tmp_path / "bench"
+    proc = subprocess.Popen([sys.executable, "-m", "tracenet.cli", "bench", "--seconds", "60", "--pull-at", "-1",
+                             "--out", str(out)], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    kids = []
+    try:
+        for line in proc.stdout:
+            if "daemon ready" in line:
+                break
+        kids = _children(proc.pid)
+        assert len(kids) == 3, kids
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(30)
+        end = time.monotonic() + 10
+        while any(_alive(k) for k in kids) and time.monotonic() < end:
+            time.sleep(0.1)
+        left = [k for k in kids if _alive(k)]
+    finally:
+        for k in _children(proc.pid) + kids:
+            if _alive(k):
+                os.kill(k, signal.SIGKILL)
+        if proc.poll() is None:
+            proc.kill()
+    assert left == [], f"left running after SIGTERM: {left}"
+    assert (out / "camera").is_symlink()

@@ -31,9 +31,11 @@ def run(args) -> int:
         raise ValueError(f"--seconds must be positive, got {args.seconds}")
     if args.threads < 1:
         raise ValueError(f"--threads must be at least 1, got {args.threads}")
-    if args.pull_at is not None and args.pull_at >= 0 and args.pull_for <= 0:
+    # the default pull (half-way, as run_bench does) is checked like an explicit one
+    pull_at = args.seconds / 2 if args.pull_at is None else args.pull_at
+    if pull_at >= 0 and args.pull_for <= 0:
         raise ValueError(f"--pull-for must be positive, got {args.pull_for:g}")
-    if args.pull_at is not None and args.pull_at >= 0 and args.pull_at + args.pull_for >= args.seconds:
+    if pull_at >= 0 and pull_at + args.pull_for >= args.seconds:
         raise ValueError("--pull-at + --pull-for must end before --seconds")
     r = run_bench(BenchOptions(Path(args.out), args.model, args.drive, args.seconds, args.pull_at, args.pull_for,
                                args.threads, args.heavy))
