@@ -1,8 +1,9 @@
 """Opening a CAN bus through python-can's own configuration.
 
 ``open_bus()`` with no arguments is ``can.Bus()``: python-can reads the interface and channel
-from CAN_INTERFACE / CAN_CHANNEL / CAN_BITRATE, a config file (~/.canrc, ~/can.ini, ./can.ini,
-$CAN_CONFIG ...) or the arguments given here, which win. Tests use interface="virtual".
+from CAN_INTERFACE / CAN_CHANNEL / CAN_BITRATE, $CAN_CONFIG, a config file (on Linux ~/can.conf,
+/etc/can.conf, ~/.can, ~/.canrc: can.util.CONFIG_FILES) or the arguments given here, which win.
+Tests use interface="virtual".
 """
 from __future__ import annotations
 
