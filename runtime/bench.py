@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import os
+import select
 import signal
 import socket
 import subprocess
@@ -187,6 +188,10 @@ class ProcSampler:
         self._thread.join(1)
 
 
+SIGTERM_EXIT_S = 10.0      # the daemon's exit after SIGTERM: past the unit's TimeoutStopSec (3 s), so a slow exit is timed, not cut
+CONTROLLER_START_S = 60.0  # the controller process's "ready" (imports and bus open: ~1 s)
+
+
 def _read_jsonl(path):
     p = Path(path)
     return [json.loads(x) for x in p.read_text().splitlines() if x.strip()] if p.exists() else []
@@ -242,8 +247,11 @@ def run_bench(opts: BenchOptions) -> dict:
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                                cwd=str(Path(__file__).resolve().parents[1]))
         procs.append(ctl)
-        if ctl.stdout.readline().strip() != "ready":
-            raise TraceNetError(f"the controller process did not start: {ctl.stderr.read()[-500:]}")
+        # the controller says "ready" once its bus is open; one that hangs must not hang the bench
+        if not (select.select([ctl.stdout], [], [], CONTROLLER_START_S)[0] and ctl.stdout.readline().strip() == "ready"):
+            _stop_process(ctl)  # first: a hung one holds its stderr open, and reading it would hang too
+            raise TraceNetError(f"the controller process did not start within {CONTROLLER_START_S:g} s: "
+                                f"{ctl.stderr.read()[-500:]}")
         cfg_data = {"model": {"path": str(model), "threads": opts.threads},
                     "camera": {"source": str(camera), "kind": "drive", "fps": float(round(fps, 3)), "loop": True,
                                "retry_initial_s": 0.05, "retry_max_s": 0.5},
@@ -291,7 +299,11 @@ def run_bench(opts: BenchOptions) -> dict:
         cpu_all = sampler.cpu_percent(t_ready, time.monotonic())
         t_term = time.monotonic()
         daemon.send_signal(signal.SIGTERM)
-        rc = daemon.wait(10)
+        try:
+            rc = daemon.wait(SIGTERM_EXIT_S)
+        except subprocess.TimeoutExpired:  # a finding of the bench, not a crash of it
+            raise TraceNetError(f"the daemon did not exit within {SIGTERM_EXIT_S:g} s of SIGTERM (systemd would "
+                                f"kill it); see {out / 'daemon.log'}") from None
         t_exit = time.monotonic()
         sampler.close()
         daemon_log.close()

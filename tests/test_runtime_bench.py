@@ -149,3 +149,37 @@ def test_sigterm_to_the_bench_stops_its_three_processes(tmp_path):
             proc.kill()
     assert left == [], f"left running after SIGTERM: {left}"
     assert (out / "camera").is_symlink()
+
+
+def test_a_controller_that_never_says_ready_is_an_error_not_a_hang(tmp_path, monkeypatch):
+    """The bench waited for the controller's "ready" line without a timeout: a controller hung at
+    start (a bus that never opens) hung the bench for ever."""
+    import time
+
+    import pytest
+
+    from runtime import bench
+    from runtime.errors import TraceNetError
+
+    real, fake = sys.executable, tmp_path / "python"
+    fake.write_text(f'#!/bin/sh\ncase "$*" in *runtime.bench_controller*) exec sleep 60;; esac\nexec "{real}" "$@"\n')
+    fake.chmod(0o755)
+    monkeypatch.setattr(bench.sys, "executable", str(fake))
+    monkeypatch.setattr(bench, "CONTROLLER_START_S", 1.0)
+    t0 = time.monotonic()
+    with pytest.raises(TraceNetError, match=r"the controller process did not start within 1 s"):
+        bench.run_bench(bench.BenchOptions(tmp_path / "b", None, None, 3.0, None, 1.0, 1, False))
+    assert time.monotonic() - t0 < 30
+
+
+def test_a_daemon_slow_to_exit_after_sigterm_is_a_one_line_error(tmp_path, monkeypatch):
+    """A daemon that outlives the bench's wait after SIGTERM is a finding of the bench: it was a
+    raw subprocess.TimeoutExpired (a traceback from the CLI)."""
+    import pytest
+
+    from runtime import bench
+    from runtime.errors import TraceNetError
+
+    monkeypatch.setattr(bench, "SIGTERM_EXIT_S", 1e-4)   # the real exit takes ~0.2 s
+    with pytest.raises(TraceNetError, match=r"the daemon did not exit within 0.0001 s of SIGTERM"):
+        bench.run_bench(bench.BenchOptions(tmp_path / "b", None, None, 2.0, -1.0, 1.0, 1, False))
