@@ -54,7 +54,7 @@ def test_bench_says_at_once_why_the_daemon_did_not_start(tmp_path, capsys):
     model = tmp_path / "m.onnx"
     model.write_text("not a model\n")
     t0 = time.monotonic()
-    assert main(["bench", "--model", str(model), "--drive", str(drive), "--seconds", "2",
+    assert main(["bench", "--model", str(model), "--drive", str(drive), "--seconds", "2", "--pull-at", "-1",
                  "--out", str(tmp_path / "b")]) == 1
     assert time.monotonic() - t0 < 60
     err = one_error(capsys, "the daemon exited before READY=1")
@@ -80,3 +80,20 @@ def test_binary_labels_files_are_named(tmp_path, capsys):
     labels.write_bytes(b'{"affordances": []}\n' + BINARY)
     assert main(["show", str(drive), "--out", str(tmp_path / "out"), "--labels", str(labels)]) == 1
     assert "not UTF-8 text" in one_error(capsys, labels)
+
+
+def test_controller_sim_that_fails_midway_keeps_its_outputs_as_partial(tmp_path, capsys, monkeypatch):
+    # they used to be renamed to their final names as if the run had ended well
+    from firmware_bridge.controller import DriveController
+
+    def broken(self, *a, **kw):
+        raise OSError("bus went away")
+
+    monkeypatch.setattr(DriveController, "run", broken)
+    log, dump = tmp_path / "c.jsonl", tmp_path / "c.log"
+    assert main(["controller-sim", "--interface", "virtual", "--channel", f"outs-fail-{tmp_path.name}",
+                 "--duration", "0.3", "--quiet", "--log", str(log), "--candump", str(dump)]) == 1
+    err = capsys.readouterr().err
+    assert "bus went away" in err and "kept " in err
+    assert not log.exists() and not dump.exists()
+    assert (tmp_path / "c.jsonl.partial").is_file() and (tmp_path / "c.log.partial.log").is_file()

@@ -1,4 +1,7 @@
 """tracenet controller-sim: a simulated drive controller on any python-can bus."""
+import os
+import sys
+
 from tracenet.commands import check_output_file, finite_float
 
 HELP = "simulated drive controller: validate the runtime's CAN frames, fail-safe, send the navigator intent"
@@ -37,9 +40,17 @@ def _write_atomic(path, text):
     os.replace(tmp, path)
 
 
+
+def _finish(partial: str, final: str, finished: bool) -> None:
+    """Give a complete output its name; keep an incomplete one as it is, and say so."""
+    if finished:
+        os.replace(partial, final)
+    else:
+        print(f"kept {partial}: the run failed, so it holds what came before the error", file=sys.stderr)
+
+
 def run(args) -> int:
     import json
-    import os
     import signal
     import threading
 
@@ -60,6 +71,7 @@ def run(args) -> int:
     stop = threading.Event()
     previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())
     log_tmp = f"{args.log}.partial" if args.log else None
+    finished = False
     try:
         recorder = can.Logger(f"{args.candump}.partial.log") if args.candump else None
         log = open(log_tmp, "w") if log_tmp else None
@@ -70,15 +82,18 @@ def run(args) -> int:
             summary = ctl.run(args.duration, stop_event=stop)
         except KeyboardInterrupt:
             summary = ctl.summary()
+        finished = True
     finally:
         signal.signal(signal.SIGTERM, previous)
         bus.shutdown()
+        # a run that failed keeps its outputs under .partial: complete-looking names would hide
+        # that the log stops where the error struck
         if log is not None:
             log.close()
-            os.replace(log_tmp, args.log)
+            _finish(log_tmp, args.log, finished)
         if recorder is not None:
             recorder.stop()
-            os.replace(f"{args.candump}.partial.log", args.candump)
+            _finish(f"{args.candump}.partial.log", args.candump, finished)
 
     kinds = {k: v for k, v in summary["kinds"].items() if v}
     print(f"received {summary['received']} frames: {summary['accepted']} accepted, {summary['rejected']} rejected")
