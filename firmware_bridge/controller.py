@@ -27,11 +27,11 @@ from .transmitter import Transmitter
 
 class DriveController:
     def __init__(self, bus: can.BusABC, intent: str = "straight", clock=time.monotonic, log=None, echo=None,
-                 intent_period_s: float | None = None, recorder: can.Listener | None = None):
+                 intent_period_s: float | None = None, recorder: can.Listener | None = None, sleep=time.sleep):
         if intent not in DIRECTIONS:
             raise ValueError(f"intent must be one of {', '.join(DIRECTIONS)}, got {intent!r}")
         self.bus = bus
-        self.clock = clock
+        self.clock, self._sleep = clock, sleep
         self.log = log      # a text file: one JSON object per event
         self.echo = echo    # callable(str): human-readable lines (print)
         self.intent = intent
@@ -101,7 +101,10 @@ class DriveController:
             msg = self.bus.recv(timeout)
         except Exception as e:  # noqa: BLE001 - any driver failure: count it, keep the fail-safe running
             self.bus_errors += 1
-            self._event(self.clock(), "bus_error", error=f"{type(e).__name__}: {e}")
+            if self.bus_errors & (self.bus_errors - 1) == 0:  # the 1st, 2nd, 4th, ...: a dead bus is one line, not a flood
+                self._event(self.clock(), "bus_error", error=f"{type(e).__name__}: {e}", count=self.bus_errors)
+            # a driver that fails at once would make this loop spin a core: wait as recv would have
+            self._sleep(timeout)
             msg = None
         if msg is not None:
             self.handle(msg)

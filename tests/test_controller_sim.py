@@ -220,3 +220,27 @@ def test_cli_over_the_loopback_bridge(tmp_path):
     events = [json.loads(line) for line in log.read_text().splitlines()]
     assert sum(e["event"] == "rejected" for e in events) == 5
     assert candump.read_text().count("\n") >= 37 + 30
+
+
+def test_a_bus_that_fails_at_once_neither_spins_nor_floods_the_log(tmp_path):
+    """recv raising at once (a driver gone for good) made run() spin a core and write one
+    bus_error line per loop; now it waits as recv would have, and logs the 1st, 2nd, 4th, ..."""
+    class Dead(can.BusABC):
+        def __init__(self):
+            super().__init__(channel="dead")
+
+        def _recv_internal(self, timeout):
+            raise can.CanOperationError("the adapter is gone")
+
+        def send(self, msg, timeout=None):
+            pass
+
+    log = open(tmp_path / "events.jsonl", "w")
+    ctl = DriveController(Dead(), log=log)
+    summary = ctl.run(0.3)
+    log.close()
+    events = [json.loads(x) for x in (tmp_path / "events.jsonl").read_text().splitlines()]
+    errors = [e for e in events if e["event"] == "bus_error"]
+    assert 5 <= ctl.bus_errors <= 40                 # ~0.3 s / 10 ms, not hundreds of thousands
+    assert [e["count"] for e in errors] == [2 ** k for k in range(len(errors))] and len(errors) <= 6
+    assert summary["decision"]["drive"] == "stop"    # the fail-safe kept running
