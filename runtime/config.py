@@ -200,15 +200,14 @@ def _check(cfg: RuntimeConfig) -> None:
     # the two gaps between frames must outlast the camera's own frame period, or they fire on
     # every frame: a fault heartbeat between any two frames, or a k-of-n history never filled
     period_ms = 1000.0 / cfg.camera.fps
-    need(cfg.camera.lost_after_ms > period_ms, "camera.lost_after_ms",
-         f"must be longer than one frame period ({period_ms:g} ms at [camera] fps = {cfg.camera.fps:g})")
+    per_frame = f"must be longer than one frame period ({period_ms:g} ms at [camera] fps = {cfg.camera.fps:g})"
+    need(cfg.camera.lost_after_ms > period_ms, "camera.lost_after_ms", per_frame)
     need(0 < cfg.camera.retry_initial_s <= cfg.camera.retry_max_s, "camera.retry_initial_s",
          "must be > 0 and <= [camera] retry_max_s")
     need(cfg.filter.n >= 1, "filter.n", "must be >= 1")
     need(1 <= cfg.filter.k <= cfg.filter.n, "filter.k", f"must be in [1, [filter] n ({cfg.filter.n})]")
     need(0 < cfg.filter.distance_alpha <= 1, "filter.distance_alpha", "must be in (0, 1]")
-    need(cfg.filter.reset_after_ms > period_ms, "filter.reset_after_ms",
-         f"must be longer than one frame period ({period_ms:g} ms at [camera] fps = {cfg.camera.fps:g})")
+    need(cfg.filter.reset_after_ms > period_ms, "filter.reset_after_ms", per_frame)
     need(cfg.can.send_retries >= 0, "can.send_retries", "must be >= 0")
     need(cfg.can.reopen_after >= 1, "can.reopen_after", "must be >= 1")
     need(cfg.can.intent_timeout_ms > 0, "can.intent_timeout_ms", "must be > 0")

@@ -14,7 +14,11 @@ It runs nothing as root; it prints the systemctl steps to finish.
 HELP = "install the runtime daemon as a systemd service (venv, config, units)"
 
 
-MODEL_PATH = "/var/lib/tracenet/model.onnx"  # where --model installs the file (runtime.toml's default path)
+def _model_path() -> str:
+    """Where --model installs the file: the daemon's default [model] path."""
+    from runtime.config import ModelConfig
+
+    return ModelConfig.path
 
 
 def _kept_model_path(config_path) -> str:
@@ -125,7 +129,7 @@ def run(args) -> int:
     if args.model:
         from runtime.inference import sha256_file
 
-        dest = _stage(root, MODEL_PATH)
+        dest = _stage(root, _model_path())
         dest.parent.mkdir(parents=True, exist_ok=True)
         from runtime.files import atomic_path
 
@@ -135,11 +139,14 @@ def run(args) -> int:
         pin = f'sha256 = "{sha256_file(dest)}"'
         text = re.sub(r'(?m)^sha256 = ""', pin, text, count=1)
     if config_path.exists() and not args.force:
-        loads = _kept_model_path(config_path) if args.model else MODEL_PATH
-        if loads != MODEL_PATH:  # a pin of the new model on the file it loads would stop the daemon
+        if not args.model:
+            print(f"config: {config_path} kept (--force overwrites it)")
+        elif (loads := _kept_model_path(config_path)) != _model_path():
+            # a pin of the new model on the file it does load would stop the daemon
             print(f"config: {config_path} kept; its [model] path is {loads}, not the model just installed "
-                  f"at {MODEL_PATH}, so its pin was left as it is (set path = \"{MODEL_PATH}\" to run the new model)")
-        elif args.model:  # the kept config must pin the model just installed, or the daemon refuses it
+                  f"at {_model_path()}, so its pin was left as it is (set path = \"{_model_path()}\" to run "
+                  "the new model)")
+        else:  # the kept config must pin the model just installed, or the daemon refuses it
             # any TOML spelling of the key (sha256="..", '..', indented, spaces around '=')
             any_pin = r'''(?m)^[ \t]*sha256[ \t]*=[ \t]*("[^"\n]*"|'[^'\n]*')'''
             kept, n = re.subn(any_pin, pin, config_path.read_text(), count=1)
@@ -151,8 +158,6 @@ def run(args) -> int:
             else:
                 print(f"config: {config_path} kept; it has no [model] sha256 pin, so none was set "
                       f"(add {pin} under [model] to pin the new model)")
-        else:
-            print(f"config: {config_path} kept (--force overwrites it)")
     else:
         put(f"{confdir}/runtime.toml", text)
 
