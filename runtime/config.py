@@ -190,7 +190,12 @@ def _check(cfg: RuntimeConfig) -> None:
     need(cfg.camera.kind in ("auto", "v4l2", "video", "images", "drive"), "camera.kind",
          "must be one of auto, v4l2, video, images, drive")
     need(0 < cfg.camera.fps <= 240, "camera.fps", "must be in (0, 240]")
+    # "" would resolve to the config's own folder and be read as an image folder
+    need(cfg.camera.source.strip() != "", "camera.source", "must name a device, video file, image folder or drive log")
     need(cfg.camera.width >= 0 and cfg.camera.height >= 0, "camera.width", "and height must be >= 0")
+    # V4L2 takes a size as a pair: a width alone would be dropped without a word
+    need((cfg.camera.width == 0) == (cfg.camera.height == 0), "camera.width",
+         f"and height = {cfg.camera.height} must both be set (or both 0 for the driver's default)")
     need(cfg.camera.crop == () or (len(cfg.camera.crop) == 4 and all(
         isinstance(v, int) and not isinstance(v, bool) for v in cfg.camera.crop) and cfg.camera.crop[0] >= 0
         and cfg.camera.crop[1] >= 0 and cfg.camera.crop[2] > 0 and cfg.camera.crop[3] > 0),
@@ -231,6 +236,11 @@ def _check(cfg: RuntimeConfig) -> None:
     need(1000.0 / cfg.heartbeat.rate_hz < beat_ms, "heartbeat.rate_hz",
          f"must be above {1000.0 / beat_ms:g} Hz: the controller takes {beat_ms} ms without a heartbeat "
          "as a timeout (tracenet.dbc)")
+    # the navigator sends its intent every GenMsgCycleTime: a timeout within one cycle would drop
+    # to default_intent between every two intents
+    intent_ms = specs()["NavigatorIntent"].cycle_ms
+    need(cfg.can.intent_timeout_ms > intent_ms, "can.intent_timeout_ms",
+         f"must be longer than the navigator's {intent_ms} ms NavigatorIntent cycle (tracenet.dbc)")
     need(cfg.deadline.fault_hold_s >= 1.0 / cfg.heartbeat.rate_hz, "deadline.fault_hold_s",
          f"must be >= one heartbeat period ({1.0 / cfg.heartbeat.rate_hz:g} s), or a heartbeat could miss a fault")
     need(cfg.deadline.model_errors_to_fault >= 1, "deadline.model_errors_to_fault", "must be >= 1")

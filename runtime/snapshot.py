@@ -1,12 +1,25 @@
 """Low-rate debug snapshots: the model's input frame with the predictions drawn, written by a
 background thread (JPEG encoding must not delay a frame), at most one per `every_s`, keeping
-only the newest `keep` files."""
+only the newest `keep` files.
+
+Files are named snapshot-<sequence>-<wall-clock time>.jpg and "newest" is the sequence number,
+which goes on from the highest one in the folder across restarts: a robot with no real-time
+clock boots in 1970 and steps forward on its first NTP sync, so ordering by the time in a name
+(or by mtime) would prune the newest snapshots first."""
 from __future__ import annotations
 
 import os
+import re
 import threading
 import time
 from pathlib import Path
+
+_NAME = re.compile(r"^snapshot-(\d+)-.*\.jpg$")
+
+
+def _sequence(path: Path):
+    m = _NAME.match(path.name)
+    return int(m.group(1)) if m else None
 
 
 def draw(image, affordances, command):
@@ -34,6 +47,7 @@ class SnapshotWriter:
         self._cond = threading.Condition()
         self._stop = False
         self.written = 0
+        self._next = 1 + max((n for n in map(_sequence, self.folder.iterdir()) if n is not None), default=0)
         self._thread = threading.Thread(target=self._run, name="snapshots", daemon=True)
         self._thread.start()
 
@@ -58,18 +72,19 @@ class SnapshotWriter:
                 image, affs, cmd = self._pending
                 self._pending = None
             try:
-                path = self.folder / f"snapshot-{time.strftime('%Y%m%d-%H%M%S')}-{self.written:06d}.jpg"
+                path = self.folder / f"snapshot-{self._next:08d}-{time.strftime('%Y%m%d-%H%M%S')}.jpg"
                 tmp = path.with_name("." + path.name + ".tmp.jpg")
                 if cv2.imwrite(str(tmp), draw(image, affs, cmd)):
                     os.replace(tmp, path)
                     self.written += 1
+                    self._next += 1
                 self._prune()
             except Exception as e:  # noqa: BLE001 - a full disk must not stop the robot
                 self.log(f"snapshot failed: {e}")
 
     def _prune(self):
-        files = sorted(self.folder.glob("snapshot-*.jpg"))
-        for old in files[:-self.keep]:
+        numbered = [(n, f) for f in self.folder.glob("snapshot-*.jpg") if (n := _sequence(f)) is not None]
+        for _, old in sorted(numbered)[:-self.keep]:
             old.unlink(missing_ok=True)
 
     def close(self):

@@ -73,6 +73,10 @@ def test_round_trip_through_toml():
     ("[deadline]\nstale_frame_ms = -1\n", "[deadline] stale_frame_ms"),
     ("[can]\ndefault_intent = 'up'\n", "[can] default_intent"),
     ("[can]\nsend_retries = -1\n", "[can] send_retries"),
+    ("[camera]\nsource = ''\n", "[camera] source"),    # else the config's own folder, read as images
+    ("[camera]\nwidth = 640\n", "[camera] width"),     # a width alone, silently dropped by V4L2 open
+    ("[camera]\nheight = 480\n", "[camera] width"),
+    ("[can]\nintent_timeout_ms = 100.0\n", "[can] intent_timeout_ms"),  # one NavigatorIntent cycle
     ("[camara]\nfps = 25\n", "[camara]"),
     ("model = 3\n", "[model]"),
 ])
