@@ -242,16 +242,20 @@ def run_bench(opts: BenchOptions) -> dict:
         bridge, url = spawn_loopback_bridge()
         procs.append(bridge)
         _log(f"CAN bridge {url} (loopback only)")
+        # its log goes to a file, not a pipe: a pipe nobody reads during the run fills (64 KiB)
+        # and then blocks the controller on its next log line
+        ctl_log = open(out / "controller-stderr.log", "w")
         ctl = subprocess.Popen([sys.executable, "-m", "runtime.bench_controller", "--channel", url, "--out",
                                 str(out / "controller.jsonl"), "--intents", opts.intents],
-                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                               stdout=subprocess.PIPE, stderr=ctl_log, text=True,
                                cwd=str(Path(__file__).resolve().parents[1]))
+        ctl_log.close()  # the child has its own copy
         procs.append(ctl)
         # the controller says "ready" once its bus is open; one that hangs must not hang the bench
         if not (select.select([ctl.stdout], [], [], CONTROLLER_START_S)[0] and ctl.stdout.readline().strip() == "ready"):
-            _stop_process(ctl)  # first: a hung one holds its stderr open, and reading it would hang too
+            _stop_process(ctl)
             raise TraceNetError(f"the controller process did not start within {CONTROLLER_START_S:g} s: "
-                                f"{ctl.stderr.read()[-500:]}")
+                                f"{(out / 'controller-stderr.log').read_text(errors='replace')[-500:]}")
         cfg_data = {"model": {"path": str(model), "threads": opts.threads},
                     "camera": {"source": str(camera), "kind": "drive", "fps": float(round(fps, 3)), "loop": True,
                                "retry_initial_s": 0.05, "retry_max_s": 0.5},
@@ -358,6 +362,15 @@ def _q(values, q):
     return float(np.quantile(values, q)) if len(values) else float("nan")
 
 
+def frames_between(a, b, n, fps) -> int:
+    """Frames of an n-frame looping drive that came due between processed frames a and b and were
+    not processed.  The index step says it within one pass of the drive; the capture times say
+    how many whole passes a long stall spanned (the index alone wraps them away)."""
+    step = (b["index"] - a["index"]) % n
+    passes = max(0, round(((b["capture"] - a["capture"]) * fps - step) / n))
+    return step + passes * n - 1
+
+
 def analyse(out, drive, fps, t_ready, t_pull, t_back, t_term, t_exit, rc, sampler, cpu, cpu_all, notify_msgs):
     frames = _read_jsonl(out / "frames.jsonl")
     events = _read_jsonl(out / "controller.jsonl")
@@ -376,7 +389,7 @@ def analyse(out, drive, fps, t_ready, t_pull, t_back, t_term, t_exit, rc, sample
         # only the gap across the pull is not a drop; a stall in steady state is, however long
         if t_pull is not None and a["capture"] < t_pull <= b["capture"]:
             continue
-        dropped += (b["index"] - a["index"]) % n - 1
+        dropped += frames_between(a, b, n, fps)
     # fps over the steady windows (before the pull, and from 1 s after the camera came back)
     windows = [[f for f in steady if t_pull is None or f["capture"] < t_pull],
                [f for f in steady if t_pull is not None and f["capture"] > t_pull]]

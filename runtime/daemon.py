@@ -32,7 +32,7 @@ from .capture import Capture
 from .command import Command, select_command, stop_command
 from .config import RuntimeConfig, no_frame_deadline_ms
 from .sdnotify import Notifier
-from .sources import source_factory
+from .sources import check_drive_rate, source_factory
 from .stats import LatencyHistogram, RateMeter
 
 
@@ -304,6 +304,7 @@ class Daemon:
             self._snapshots = SnapshotWriter(cfg.debug.snapshot_dir, cfg.debug.snapshot_every_s,
                                              cfg.debug.snapshot_keep, self.log)
         c = cfg.camera
+        check_drive_rate(c)
         self.capture = Capture(source_factory(c, self.stop_event), self.stop_event, c.retry_initial_s,
                                c.retry_max_s, self.log).start()
 

@@ -260,6 +260,35 @@ class V4L2Source:
         self.cap.release()
 
 
+# How far a drive log's own frame rate may be from [camera] fps.  The daemon's frame deadlines
+# (no-frame stop, lost_after_ms, the filter's reset) follow [camera] fps, but a drive log plays
+# at its own timestamps: a 10 fps log under fps = 25 would have the daemon send a stop and say
+# camera lost between every two frames.
+DRIVE_RATE_TOLERANCE = 0.10
+
+
+def check_drive_rate(cfg) -> None:
+    """Refuse (ConfigError) a drive-log source recorded at another rate than [camera] fps.  A log
+    that cannot be read now passes: the capture thread reports and retries it."""
+    from .config import ConfigError
+    from .drivelog import read_drive
+
+    if source_kind(cfg.source, cfg.kind) != "drive":
+        return
+    try:
+        drive = read_drive(cfg.source)
+    except (TraceNetError, OSError):
+        return
+    if len(drive) < 2:
+        return
+    period = float(np.median(np.diff(drive.frame_times)))
+    own = 1.0 / period if period > 0 else float("inf")
+    if abs(own - cfg.fps) > DRIVE_RATE_TOLERANCE * cfg.fps:
+        raise ConfigError(f"[camera] fps = {cfg.fps:g}, but the drive log {cfg.source} plays at its own "
+                          f"{own:.3g} fps (median frame period {period * 1000:.0f} ms): set [camera] fps = "
+                          f"{own:.3g} so the daemon's frame deadlines fit the replay")
+
+
 def source_factory(cfg, stop: threading.Event):
     """A function that opens the configured source (CameraConfig) anew on each call, sharing one
     Pacer so the timeline of a file source survives reopening."""

@@ -100,6 +100,20 @@ def test_a_stall_longer_than_a_second_counts_its_frames_as_dropped(tmp_path):
     assert r["steady"]["dropped"] == 40
 
 
+def test_a_stall_longer_than_a_pass_of_the_drive_counts_every_frame(tmp_path):
+    """The bench loops its drive; a stall of 1.5 passes (a 100-frame drive, 150 frames at 25 fps)
+    used to count only the index step (50), the whole pass wrapped away."""
+    n = 100
+
+    def frame(k):  # the k-th frame due since the start, in a drive that starts over every n frames
+        return {"index": k % n, "capture": k * 0.04, "sent": k * 0.04 + 0.01, "counter": k % 15,
+                "wanted": "straight", "command": "straight"}
+
+    stalled = [frame(k) for k in range(400) if not 100 <= k < 250]
+    assert _analyse_frames(tmp_path, stalled, n=n)["steady"]["dropped"] == 150
+    assert _analyse_frames(tmp_path, [frame(k) for k in range(400)], n=n)["steady"]["dropped"] == 0
+
+
 def _children(pid):
     """Pids whose parent is `pid` (from /proc)."""
     out = []
@@ -170,6 +184,30 @@ def test_a_controller_that_never_says_ready_is_an_error_not_a_hang(tmp_path, mon
     with pytest.raises(TraceNetError, match=r"the controller process did not start within 1 s"):
         bench.run_bench(bench.BenchOptions(tmp_path / "b", None, None, 3.0, None, 1.0, 1, False))
     assert time.monotonic() - t0 < 30
+
+
+def test_a_chatty_controller_does_not_block_on_its_log(tmp_path, monkeypatch):
+    """The controller's stderr was a pipe the bench read only on failure: 200 kB of log (more than
+    a pipe holds) blocked the controller before it said "ready", and the bench failed. Its log is
+    a file in --out now; a controller that fails still has its last words in the error."""
+    import pytest
+
+    from runtime import bench
+    from runtime.errors import TraceNetError
+
+    real, fake = sys.executable, tmp_path / "python"
+    fake.write_text(f'#!/bin/sh\ncase "$*" in *runtime.bench_controller*) head -c 200000 /dev/zero | tr "\\0" x >&2;; esac\n'
+                    f'exec "{real}" "$@"\n')
+    fake.chmod(0o755)
+    monkeypatch.setattr(bench.sys, "executable", str(fake))
+    monkeypatch.setattr(bench, "CONTROLLER_START_S", 20.0)
+    r = bench.run_bench(bench.BenchOptions(tmp_path / "b", None, None, 2.0, -1.0, 1.0, 1, False))
+    assert r["steady"]["frames"] > 0 and (tmp_path / "b" / "controller-stderr.log").stat().st_size >= 200000
+    fake.write_text(f'#!/bin/sh\ncase "$*" in *runtime.bench_controller*) echo "no bus here" >&2; exec sleep 60;; esac\n'
+                    f'exec "{real}" "$@"\n')
+    monkeypatch.setattr(bench, "CONTROLLER_START_S", 1.0)
+    with pytest.raises(TraceNetError, match=r"did not start within 1 s: no bus here"):
+        bench.run_bench(bench.BenchOptions(tmp_path / "c", None, None, 2.0, -1.0, 1.0, 1, False))
 
 
 def test_a_daemon_slow_to_exit_after_sigterm_is_a_one_line_error(tmp_path, monkeypatch):

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from tests.model_factory import save_model, white_frame, write_painted_drive
+from runtime.daemon import Daemon
 from tests.runtime_harness import BusTap, DaemonThread, channel_name, make_config, run_to_end
 
 H, W = 256, 384
@@ -364,3 +365,28 @@ def test_a_frame_log_on_a_full_disk_is_turned_off_not_a_stop(tmp_path, model):
     dirs = [c.direction for _, c in tap.commands()]
     first = dirs.index("straight")
     assert dirs[first:-1] == ["straight"] * (len(dirs) - 1 - first)
+
+
+def test_a_drive_log_at_another_rate_than_camera_fps_is_refused(tmp_path, model):
+    """A drive log plays at its own timestamps while the daemon's frame deadlines follow
+    [camera] fps: a 10 fps log under fps = 25 had the daemon stop the robot between every two
+    frames. It is refused at start (and by run --check), naming both rates; the last command
+    on the bus is still a stop."""
+    from runtime.config import ConfigError
+    from tracenet.cli import main
+
+    ch = channel_name()
+    cfg = make_config(model, drive(tmp_path / "d", [{"straight": STRAIGHT}] * 10, fps=10.0), ch)
+    tap = BusTap(ch)
+    try:
+        with pytest.raises(ConfigError, match=r"fps = 25, but the drive log .* plays at its own 10 fps"):
+            Daemon(cfg, max_frames=5).run()
+        tap.wait_for(lambda: tap.commands(), what="the stop at shutdown")
+    finally:
+        tap.close()
+    assert tap.commands()[-1][1].direction == "stop"
+    conf = tmp_path / "runtime.toml"
+    conf.write_text(f'[model]\npath = "{model}"\nwarmup_runs = 1\n[camera]\nsource = "{tmp_path / "d"}"\n')
+    assert main(["run", "--config", str(conf), "--check"]) == 1
+    conf.write_text(conf.read_text() + "fps = 10.0\n")
+    assert main(["run", "--config", str(conf), "--check"]) == 0

@@ -38,6 +38,9 @@ def run(args) -> int:
             from runtime.drivelog import read_camera
 
             read_camera(cfg.camera.calibration)
+        from runtime.sources import check_drive_rate
+
+        check_drive_rate(cfg.camera)  # as the daemon does at start
         print(f"{args.config}: configuration valid; model {m.path} loads ({s.width}x{s.height} "
               f"{s.layout.input.layout}, classes {', '.join(s.layout.classes)})")
         return 0
