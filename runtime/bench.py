@@ -213,6 +213,7 @@ def run_bench(opts: BenchOptions) -> dict:
 
     from .config import parse_config, to_toml
     from .drivelog import atomic_write_text, read_drive
+    from .sources import drive_period
 
     out = Path(opts.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
@@ -224,7 +225,8 @@ def run_bench(opts: BenchOptions) -> dict:
             _log("writing the generated drive ...")
             generated_drive(drive_root)
     drive = read_drive(drive_root)
-    fps = (len(drive) - 1) / (drive.frame_times[-1] - drive.frame_times[0]) if len(drive) > 1 else 25.0
+    period = drive_period(drive)  # the daemon's [camera] fps must be the drive's own (check_drive_rate)
+    fps = 1.0 / period if period else 25.0
     camera = out / "camera"  # the daemon's camera: a link that the bench pulls and plugs back
     if camera.is_symlink() or camera.exists():
         camera.unlink()

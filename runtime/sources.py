@@ -165,6 +165,12 @@ class ImageFolderSource(PacedSource):
         return _imread(self.files[i])
 
 
+def drive_period(drive) -> float | None:
+    """A drive log's own frame period in seconds: the median gap, so that a stop in recording
+    does not change it (None for a single frame)."""
+    return float(np.median(np.diff(drive.frame_times))) if len(drive) > 1 else None
+
+
 class DriveLogSource(PacedSource):
     """A drive log's frames at its own timestamps (runtime.drivelog.read_drive)."""
 
@@ -175,8 +181,7 @@ class DriveLogSource(PacedSource):
             self.drive = read_drive(root)
         except (TraceNetError, OSError) as e:
             raise CameraLost(str(e)) from None
-        super().__init__(pacer, float(np.median(np.diff(self.drive.frame_times))) if len(self.drive) > 1
-                         else 1.0 / fps, loop)
+        super().__init__(pacer, drive_period(self.drive) or 1.0 / fps, loop)
         self.name = str(root)
         self.n = len(self.drive)
         self.camera = self.drive.camera
@@ -279,9 +284,9 @@ def check_drive_rate(cfg) -> None:
         drive = read_drive(cfg.source)
     except (TraceNetError, OSError):
         return
-    if len(drive) < 2:
+    period = drive_period(drive)
+    if period is None:
         return
-    period = float(np.median(np.diff(drive.frame_times)))
     own = 1.0 / period if period > 0 else float("inf")
     if abs(own - cfg.fps) > DRIVE_RATE_TOLERANCE * cfg.fps:
         raise ConfigError(f"[camera] fps = {cfg.fps:g}, but the drive log {cfg.source} plays at its own "
