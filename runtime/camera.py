@@ -149,7 +149,9 @@ class Camera:
         return pts, valid
 
     def bearing_deg(self, u: float, v: float | None = None) -> float:
-        """Horizontal bearing of a pixel column in the base frame, degrees, left positive."""
+        """Horizontal bearing of the camera ray through pixel (u, v), degrees, left positive: the
+        ray's direction in the base frame's axes, seen from the camera (not from the base origin
+        behind it, which would need the point's range; the CAN frame carries the distance beside)."""
         v = self.K[1, 2] if v is None else v
         ray = self.pixel_rays_base(np.array([[u, v]]))[0]
         return float(np.degrees(np.arctan2(ray[1], ray[0])))
