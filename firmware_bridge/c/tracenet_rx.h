@@ -27,7 +27,9 @@ tracenet_rx_status_t tracenet_rx_frame(tracenet_rx_t *rx, uint32_t frame_id, uin
                                        const uint8_t *data, size_t len, uint32_t now_ms,
                                        int *index_out);
 
-/* True when message `index` had an accepted frame within its timeout. */
+/* True when message `index` had an accepted frame within its timeout.  A query, not a stop rule:
+   the uint32 millisecond difference wraps, so after 2^32 ms (49.7 days) with no accepted frame it
+   reads fresh again for one timeout.  Stop on tracenet_failsafe_decide, which latches. */
 bool tracenet_rx_is_fresh(const tracenet_rx_t *rx, int index, uint32_t now_ms);
 
 #endif
