@@ -48,7 +48,10 @@ def test_check_prints_summary(tmp_path):
     make_drive(tmp_path / "d")
     r = check(tmp_path / "d")
     assert r.returncode == 0, r.stderr
-    assert "5" in r.stdout and "d" in r.stdout
+    header, row = r.stdout.splitlines()[:2]
+    assert header.split()[:2] == ["drive", "frames"]
+    cells = row.split()
+    assert cells[0].endswith("/d") and cells[1] == "5" and cells[-1] == "no"  # (a long path is cut from the left) 5 frames, no truth
 
 
 def test_free_form_meta_and_a_bare_distortion_list_are_read(tmp_path):

@@ -28,14 +28,22 @@ def run(*args):
 def test_evaluate_writes_tables_gap_and_pictures(tmp_path):
     model = save_model(tmp_path / "m.onnx")
     fam, unf = _drive(tmp_path / "fam", "demo"), _drive(tmp_path / "unf", "test")
+    # on the unfamiliar drive one frame loses its painted left patch, while its truth keeps the
+    # left: one missed direction there, so the gap is not zero and its sign shows
+    from tests.model_factory import paint_frame
+
+    cv2.imwrite(str(unf / "images" / "000001.png"), paint_frame(314, 628, {"straight": (314, 150)}))
     r = run(model, fam, unf, "--out", tmp_path / "ev", "--quiet")
     assert r.returncode == 0, r.stderr
     res = json.loads((tmp_path / "ev" / "evaluation.json").read_text())
-    for group in ("familiar", "unfamiliar"):
-        t = res[group]["complete"]
-        assert t["frames"] == 8 and t["direction_accuracy"] == 1.0 and t["image_accuracy"] == 1.0
+    f, u = res["familiar"]["complete"], res["unfamiliar"]["complete"]
+    for t in (f, u):
+        assert t["frames"] == 8
         assert t["u"] <= 0.5 and t["v"] <= 0.5     # painted patches start at the centre's cell
-    assert res["generalisation_gap"]["direction_accuracy"] == 0.0
+    assert f["direction_accuracy"] == 1.0 and f["image_accuracy"] == 1.0
+    assert u["direction_accuracy"] < 1.0 and u["image_accuracy"] == 7 / 8
+    gap = res["generalisation_gap"]["direction_accuracy"]
+    assert gap > 0 and abs(gap - (f["direction_accuracy"] - u["direction_accuracy"])) < 1e-9
     assert "familiar" in (tmp_path / "ev" / "evaluation.md").read_text()
     pictures = sorted((tmp_path / "ev").glob("familiar-*.png"))
     assert pictures

@@ -67,7 +67,13 @@ def test_int8_reports_accuracy_and_speed_and_records_them(setup, tmp_path):
     r = report["int8"]
     assert r["eval_frames"] == len(PAINTED) and r["eval_drives"] == ["drive"]
     assert r["fp32_ms"] > 0 and r["int8_ms"] > 0 and r["speedup"] == pytest.approx(r["fp32_ms"] / r["int8_ms"])
-    assert r["accuracy_drop_points"] <= 1.0
+    # the gate's fp32 side is what `tracenet evaluate` says about a plain export of the same
+    # checkpoint, and the drop is the difference of the two, in points
+    fp32 = tmp_path / "fp32.onnx"
+    export_checkpoint(setup[1], fp32, (314, 628), log=lambda line: None)
+    acc32 = evaluate(fp32, [drive], tmp_path / "eval32", pictures=0, progress=False)["drive"]["complete"]
+    assert r["fp32_direction_accuracy"] == pytest.approx(acc32["direction_accuracy"])
+    assert r["accuracy_drop_points"] == pytest.approx(100 * (r["fp32_direction_accuracy"] - r["int8_direction_accuracy"]))
     # the gate's number is what `tracenet evaluate` says about the delivered file
     scored = evaluate(out, [drive], tmp_path / "eval", pictures=0, progress=False)
     assert scored["drive"]["complete"]["direction_accuracy"] == pytest.approx(r["int8_direction_accuracy"])

@@ -20,7 +20,9 @@ def test_bench_three_processes_with_a_pulled_camera(tmp_path):
     assert s["frames"] > 50 and s["fps"] > 20  # 25 fps camera (a loaded 2-core machine may slip a little)
     assert s["dropped"] <= 0.05 * s["frames"]
     assert s["latency_to_controller_ms"]["matched"] >= 0.95 * s["frames"]
-    assert s["latency_to_bus_ms"]["median"] < s["latency_to_controller_ms"]["max"]
+    # a command reaches the controller well inside its 200 ms timeout (a tiny model: capture to
+    # controller is a few ms on an idle machine; 100 ms leaves room for a loaded 2-core CI box)
+    assert s["latency_to_controller_ms"]["p99"] < 100
     assert res["truth"]["settled_agree"] >= 0.95  # the commanded direction follows the drive's truth
     f = res["fault"]
     assert f["stop_at_controller_ms"] is not None and f["stop_at_controller_ms"] <= 150

@@ -142,6 +142,7 @@ def test_stale_frames_are_never_driven_on(tmp_path, model):
     assert any("stale_frame" in b.faults for _, b in tap.heartbeats())
     msgs = _drain(sock)
     assert not any("READY=1" in m or "WATCHDOG=1" in m for m in msgs)  # never ready, never petted
+    assert any("STOPPING=1" in m for m in msgs)  # ...and the notifier was heard (not a silent socket)
 
 
 def test_corrupt_and_empty_frames_are_skipped(tmp_path, model):

@@ -33,10 +33,11 @@ def test_small_campus_writes_valid_drive_logs(small):
     assert summary["drives"] == ["demo_00", "test_00"]
     world = json.loads((out / "world.json").read_text())
     assert world["nodes"] and world["edges"] and world["routes"]["demo"] and world["routes"]["test"]
+    seeds = {plan.name: plan.seed for plan, _, _ in plan_campus(3, small=True, demo_drives=1)[1]}
     for name in summary["drives"]:
         d = read_drive(out / name, check_images=True)   # sizes, decoding, timestamps, quaternions
         assert d.meta["name"] == name and d.meta["route"] in ("demo", "test") and "lighting" in d.meta
-        assert d.meta["seed"] == d.meta["seed"] and isinstance(d.meta["seed"], int)
+        assert d.meta["seed"] == seeds[name] and d.meta["world_seed"] == 3  # the run's own stream, and the world's
         assert len(d.truth) == len(d) > 100
         ft = d.frame_times
         assert np.allclose(np.diff(ft), 0.1, atol=0.005)                   # frames at 10 Hz

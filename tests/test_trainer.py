@@ -195,11 +195,31 @@ def test_frozen_blocks_do_not_change(tmp_path):
     assert any(not torch.equal(init[k], trained[k]) for k in later)
 
 
-def test_zone_negatives_and_pu_prior_train_and_are_recorded(tmp_path):
-    """The opt-in supervisions run end to end, change the weights, and land in the checkpoint."""
+def _count_calls(monkeypatch, owner, name):
+    """Wrap owner.name so each call is counted; returns the list of calls' first arguments."""
+    real, calls = getattr(owner, name), []
+
+    def counted(*args, **kwargs):
+        calls.append((args, kwargs))
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(owner, name, counted)
+    return calls
+
+
+def test_zone_negatives_and_pu_prior_train_and_are_recorded(tmp_path, monkeypatch):
+    """The opt-in supervisions run end to end, change the weights, and land in the checkpoint;
+    each of the two losses is computed on every step (both fold into the ml part, so the weights
+    alone would not tell one missing)."""
+    from train import losses
+
     plain = train(cfg(tmp_path, "plain", epochs=1), progress=False)
+    zone = _count_calls(monkeypatch, losses, "outside_zone_loss")
+    pu = _count_calls(monkeypatch, losses, "pu_risk")
     extra = train(cfg(tmp_path, "extra", epochs=1, zone_negatives=True, pu_prior=0.3, ml_pos_weight=2.0),
                   progress=False)
+    steps = cfg(tmp_path, "x").steps_per_epoch
+    assert len(zone) == steps and len(pu) == steps
     p = read_payload(extra)
     assert p["extra"]["train_config"]["zone_negatives"] is True
     assert p["extra"]["train_config"]["pu_prior"] == 0.3 and p["extra"]["train_config"]["ml_pos_weight"] == 2.0
@@ -238,9 +258,13 @@ def test_whole_frames_train_beside_the_views_and_are_recorded(tmp_path, monkeypa
     """--full-frames (here with --global-context): whole frames join each step's multi-label loss,
     move the weights, land in the checkpoint; under torchrun (WORLD_SIZE > 1) the option is
     refused before anything starts."""
-    plain = train(cfg(tmp_path, "plain", epochs=1), progress=False)
-    whole = train(cfg(tmp_path, "whole", epochs=1, full_frames=2,
-                      model={**TINY, "photometric_norm": "standardise", "global_context": True}), progress=False)
+    from train.dataset import ViewSampler
+
+    model = {**TINY, "photometric_norm": "standardise", "global_context": True}
+    plain = train(cfg(tmp_path, "plain", epochs=1, model=model), progress=False)   # the same net, views only
+    batches = _count_calls(monkeypatch, ViewSampler, "full_batch")
+    whole = train(cfg(tmp_path, "whole", epochs=1, full_frames=2, model=model), progress=False)
+    assert len(batches) == cfg(tmp_path, "x").steps_per_epoch and all(c[0][2] == 2 for c in batches)
     assert read_payload(whole)["extra"]["train_config"]["full_frames"] == 2
     assert read_payload(whole)["model_args"]["global_context"] is True
     a, b = weights(plain), weights(whole)
@@ -252,14 +276,20 @@ def test_whole_frames_train_beside_the_views_and_are_recorded(tmp_path, monkeypa
     assert not (tmp_path / "ddp").exists()
 
 
-def test_photometric_norm_trains_with_frame_statistics_and_is_recorded(tmp_path):
+def test_photometric_norm_trains_with_frame_statistics_and_is_recorded(tmp_path, monkeypatch):
     """--photometric-norm: the sampler hands the model frame statistics, validation gives them
     too, and the checkpoint rebuilds a model that normalises."""
     from train.checkpoint import load_checkpoint
+    from train.model.photometric import PhotometricNorm
 
     make_labelled_drives(tmp_path, n_drives=2)  # two 50-frame blocks: one is held out for validation
+    calls = _count_calls(monkeypatch, PhotometricNorm, "forward")
     last = train(cfg(tmp_path, "photo", epochs=1, augment="light",
                      model={**TINY, "photometric_norm": "standardise"}), progress=False)
+    # every pass, training and validation, got frame statistics: without them it would fall back
+    # to each view's own, quietly (the robot normalises with the whole frame's)
+    stats = [c[1].get("stats", c[0][2] if len(c[0]) > 2 else None) for c in calls]
+    assert len(stats) > cfg(tmp_path, "x").steps_per_epoch and all(st is not None for st in stats)
     assert read_payload(last)["model_args"]["photometric_norm"] == "standardise"
     net = load_checkpoint(last)[0]
     assert net.photometric.mode == "standardise"

@@ -189,8 +189,8 @@ def test_sampler_zone_masks_never_cover_the_attention_centre():
               for c in (0, 1, 2) for _ in range(10)]
     exs = [Example(0, i, lab) for i, lab in enumerate(labels)]
     sampler = ViewSampler(Store(), exs, 224, mirror=False, augmenter=Augmenter("strong"),
-                          zone_negatives=(16, (7.5, 7.5), 16.0))
-    seen = set()
+                          zone_negatives=(16, (7.5, 7.5), 16.0), centres=(0, 1, 2))
+    seen, checked = set(), 0
     for _ in range(6):
         x, t, kinds = sampler.batch(rng, 16)
         assert t["out_mask"].shape == (16, 14, 14)
@@ -201,7 +201,12 @@ def test_sampler_zone_masks_never_cover_the_attention_centre():
             else:
                 assert int(t["out_cls"][i]) == int(t["top1"][i])
                 assert 0 < float(t["out_mask"][i].sum()) < 14 * 14
-    assert seen == {"S", "P", "N"}
+                # the sampler's own mask, at the centre as the jitter moved it (centre_xy)
+                if int(t["centre_cls"][i]) >= 0:
+                    cx, cy = (float(c) for c in t["centre_xy"][i])
+                    assert not t["out_mask"][i][int(cy // 16), int(cx // 16)], (k, cx, cy)
+                    checked += 1
+    assert seen == {"S", "P", "N"} and checked > 20
     # the cell of the centre itself: standard views are not warped, so check it exactly there
     for lab in labels:
         from train.views import outside_zone_cells, safe_zone, standard_view
@@ -372,7 +377,9 @@ def test_extra_anchor_cuts_views_around_another_drives_direction():
     s = kinds == "S"
     assert (t["dist"][s, left] == 6.5).all() and (t["dist_mask"][s, left] == 1).all()
     assert (t["dist_mask"][:, straight] == 0).all()
-    assert set(t["ml"][:, straight].tolist()) <= {1.0, 0.0, -1.0}   # the own direction, now located
+    # the own direction, now a located extra: -1 in the S / P views around the left turn (each of
+    # them avoids its zone, 280 px away), +1 in some N views (which may hold it)
+    assert (t["ml"][sp, straight] == -1).all() and (t["ml"][~sp, straight] == 1).any()
     _, t0, _ = ViewSampler(Store(), [ex], 224, mirror=False).batch(np.random.default_rng(0), 30)
     assert set(t0["top1"].tolist()) <= {straight, -1}
     with pytest.raises(ValueError, match="extra_anchor"):
