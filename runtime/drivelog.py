@@ -328,6 +328,30 @@ class DriveLog:
         return self.poses.interpolate(self.frame_times)
 
 
+def _check_image(root: Path, rel: str, line: int, camera) -> None:
+    """One image of images.txt decodes as 8-bit BGR at camera.yaml's size (else DriveLogError)."""
+    import cv2
+
+    img = cv2.imread(str(root / rel), cv2.IMREAD_UNCHANGED)  # as stored: COLOR would convert
+    if img is None:
+        raise DriveLogError(root / "images.txt", f"image '{rel}' does not decode", line)
+    if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
+        got = f"{img.shape[2] if img.ndim == 3 else 1} channel(s) of {img.dtype}"
+        raise DriveLogError(root / "images.txt", f"image '{rel}' has {got}; the format is 8-bit, 3 channels", line)
+    if img.shape[1] != camera.width or img.shape[0] != camera.height:
+        raise DriveLogError(root / "images.txt", f"image '{rel}' is {img.shape[1]}x{img.shape[0]}, camera.yaml says "
+                                                 f"{camera.width}x{camera.height}", line)
+
+
+def check_image_sample(drive: "DriveLog") -> None:
+    """The first and the last image decode at camera.yaml's size: a cheap guard for readers that
+    use the camera model without the pixels (labelling), where read_drive(check_images=True)
+    would decode every frame."""
+    _, rels, lines = read_image_list(drive.root / "images.txt")  # for the line numbers
+    for i in sorted({0, len(rels) - 1}) if rels else ():
+        _check_image(drive.root, rels[i], lines[i], drive.camera)
+
+
 def read_drive(root, check_images: bool = False) -> DriveLog:
     """Read a drive log. check_images also decodes every image and checks its size (slow)."""
     root = Path(root)
@@ -340,20 +364,8 @@ def read_drive(root, check_images: bool = False) -> DriveLog:
         if not (root / rel).is_file():
             raise DriveLogError(root / "images.txt", f"image '{rel}' does not exist", n)
     if check_images:
-        import cv2
-
         for rel, n in zip(rels, lines):
-            img = cv2.imread(str(root / rel), cv2.IMREAD_UNCHANGED)  # as stored: COLOR would convert
-            if img is None:
-                raise DriveLogError(root / "images.txt", f"image '{rel}' does not decode", n)
-            if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
-                got = f"{img.shape[2] if img.ndim == 3 else 1} channel(s) of {img.dtype}"
-                raise DriveLogError(root / "images.txt", f"image '{rel}' has {got}; the format is 8-bit, "
-                                                         f"3 channels", n)
-            if img.shape[1] != camera.width or img.shape[0] != camera.height:
-                raise DriveLogError(root / "images.txt",
-                                    f"image '{rel}' is {img.shape[1]}x{img.shape[0]}, camera.yaml says "
-                                    f"{camera.width}x{camera.height}", n)
+            _check_image(root, rel, n, camera)
     truth = read_truth(root / "truth.jsonl", len(times), rels, times) if (root / "truth.jsonl").exists() else None
     meta = {}
     if (root / "meta.yaml").exists():

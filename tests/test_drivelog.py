@@ -51,7 +51,7 @@ def test_check_prints_summary(tmp_path):
     header, row = r.stdout.splitlines()[:2]
     assert header.split()[:2] == ["drive", "frames"]
     cells = row.split()
-    assert cells[0].endswith("/d") and cells[1] == "5" and cells[-1] == "no"  # (a long path is cut from the left) 5 frames, no truth
+    assert cells[0].endswith("/d") and cells[1] == "5" and cells[2] == "5" and cells[-1] == "no"  # (a long path is cut from the left) 5 frames, no truth
 
 
 def test_free_form_meta_and_a_bare_distortion_list_are_read(tmp_path):

@@ -207,3 +207,88 @@ def test_label_absent_end_to_end(drives, tmp_path, capsys):
     rc, _, _ = run(["label", *paths[:3], "--out", str(tmp_path / "plain"), *SWEEPS, "--no-figures"], capsys)
     assert rc == 0 and not any("absent" in lab for _, labs in read_labels(tmp_path / "plain" / "labels-index.json")
                                for lab in labs)
+
+
+def _copy_drive(root, src, shift_s=0.0, meta_name=None):
+    """A copy of drive log src, its frame clock moved by shift_s (poses left alone)."""
+    d = read_drive(src)
+    (root / "images").mkdir(parents=True)
+    for rel in d.frame_paths:
+        (root / rel).write_bytes((d.root / rel).read_bytes())
+    write_drive(root, d.camera, d.poses, d.frame_times + shift_s, d.frame_paths,
+                meta={"name": meta_name} if meta_name else None)
+    return str(root)
+
+
+def test_labels_are_never_written_into_a_drive_log(drives, tmp_path, capsys):
+    """--out inside a drive, or a drive at --out/<its name> (where its labels.jsonl would go),
+    is refused before anything is written."""
+    _, paths = drives
+    for out in (paths[0], f"{paths[0]}/labels", str(read_drive(paths[0]).root.parent)):
+        rc, _, err = run(["label", paths[0], paths[1], "--out", out, *SWEEPS, "--no-figures"], capsys)
+        assert rc == 1 and "would be written into the drive log" in err, (out, err)
+    assert not any(read_drive(paths[0]).root.glob("labels*")) and not (read_drive(paths[0]).root / "labels").exists()
+
+
+def test_a_second_labelling_into_one_folder_is_refused(drives, tmp_path, capsys):
+    from runtime.files import folder_lock
+
+    _, paths = drives
+    with folder_lock(tmp_path / "o", "labelling"):
+        rc, _, err = run(["label", paths[1], "--out", str(tmp_path / "o"), *SWEEPS, "--no-figures"], capsys)
+    assert rc == 1 and "in use by another labelling" in err
+    assert not (tmp_path / "o" / "labels-index.json").exists()
+
+
+def test_a_failed_run_leaves_no_earlier_report_beside_its_files(drives, tmp_path, capsys, monkeypatch):
+    from train.labels import labelset
+
+    _, paths = drives
+    out = tmp_path / "o"
+    assert run(["label", paths[1], "--out", str(out), *SWEEPS, "--no-figures", "--quiet"], capsys)[0] == 0
+    assert (out / "labels-report.json").exists()
+
+    def killed(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(labelset, "write_labels", killed)
+    assert main(["label", paths[2], "--out", str(out), *SWEEPS, "--no-figures", "--quiet"]) == 130  # Ctrl-C
+    assert not (out / "labels-report.json").exists()   # the old one described the old labels
+
+
+def test_frames_on_another_clock_than_the_poses(drives, tmp_path, capsys):
+    """images.txt on one clock and poses.txt on another: a warning naming both spans for a drive
+    whose frames mostly have no pose; an error when no frame at all gets a label."""
+    _, paths = drives
+    late = _copy_drive(tmp_path / "late", paths[2], shift_s=1e5)
+    rc, text, _ = run(["label", paths[0], paths[1], late, "--out", str(tmp_path / "o"), *SWEEPS, "--no-figures"], capsys)
+    assert rc == 0 and "late: only 0 of" in text and "one clock?" in text
+    rc, _, err = run(["label", late, "--out", str(tmp_path / "p"), *SWEEPS, "--no-figures"], capsys)
+    assert rc == 1 and "error: no frame of the 1 drive(s) got a label" in err
+    assert not (tmp_path / "p" / "labels-index.json").exists()
+
+
+def test_resized_frames_are_refused(drives, tmp_path, capsys):
+    """Labels are pixels of camera.yaml's image: frames stored at another size are refused,
+    naming the image and images.txt's line."""
+    import cv2
+
+    _, paths = drives
+    small = _copy_drive(tmp_path / "small", paths[1])
+    d = read_drive(small)
+    last = d.image_path(len(d) - 1)
+    cv2.imwrite(str(last), cv2.resize(cv2.imread(str(last)), (d.camera.width // 2, d.camera.height // 2)))
+    rc, _, err = run(["label", paths[0], small, "--out", str(tmp_path / "o"), *SWEEPS, "--no-figures"], capsys)
+    assert rc == 1 and f"images.txt:" in err and f"camera.yaml says {d.camera.width}x{d.camera.height}" in err, err
+
+
+def test_two_drives_of_one_name_are_told_apart_everywhere(drives, tmp_path, capsys):
+    _, paths = drives
+    a = _copy_drive(tmp_path / "a", paths[0], meta_name="run")
+    b = _copy_drive(tmp_path / "b", paths[1], meta_name="run")
+    rc, text, _ = run(["label", a, b, "--out", str(tmp_path / "o"), *SWEEPS, "--no-figures"], capsys)
+    assert rc == 0 and "labels run:" in text and "labels run_2:" in text
+    report = json.loads((tmp_path / "o" / "labels-report.json").read_text())
+    assert [r["name"] for r in report["drives"]] == ["run", "run_2"]
+    froms = {e["from"] for _, labels in read_labels(tmp_path / "o") for lab in labels for e in lab.get("extra", [])}
+    assert froms <= {"run", "run_2"}

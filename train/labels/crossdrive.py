@@ -203,7 +203,7 @@ def complete_across_drives(drives, poses, results, by_drive, max_distance: float
                 if lab is None or lab["direction"] != other["direction"]:
                     continue  # B's branch does not project into A's image (or B's label came from elsewhere)
                 best[i][lab["direction"]] = (m, {"direction": lab["direction"], "u": lab["u"], "v": lab["v"],
-                                                 "distance_m": lab["distance_m"], "from": drives[b].name,
+                                                 "distance_m": lab["distance_m"], "from": results[b].get("name", drives[b].name),
                                                  "match_m": round(m, 3)})
         for i, found in enumerate(best):
             if found:

@@ -195,13 +195,10 @@ def clean_turns(cls, strength, yaw, stage_ratio: float, min_turn_rad: float, gap
 def label_drives(drive_paths, out_dir, params: LabelParams = LabelParams(), log=print,
                  figures: bool = True, overlays: int = 6):
     """The whole of `tracenet label`. Returns a summary dict (also written to labels-report.json)."""
-    from runtime.drivelog import atomic_write_text, read_drive
-    from tracenet import __version__
+    from runtime.drivelog import check_image_sample, read_drive
+    from runtime.files import folder_lock
 
-    from . import figures as figs
-    from .labelset import write_labels
-    from .quality import (absent_quality, compare, extras_quality, format_summary, summarise, summarise_absent,
-                          summarise_extras)
+    from .labelset import unique_names
 
     if not drive_paths:
         raise TraceNetError("no drive logs given")
@@ -209,8 +206,32 @@ def label_drives(drive_paths, out_dir, params: LabelParams = LabelParams(), log=
     drives = []
     for i, path in enumerate(drive_paths):
         d = read_drive(path)
+        # labelling reads no pixels, but u / v are in camera.yaml's pixel frame: a drive whose
+        # frames were resized (or do not decode) would get labels for another image
+        check_image_sample(d)
         drives.append(d)
         _say(log, f"[{i + 1}/{len(drive_paths)}] read {d.root}: {len(d)} frames, {len(d.poses)} poses")
+    names = unique_names([d.name for d in drives])  # the names of the label folders, used everywhere
+    out_real = out_dir.resolve()
+    for d, name in zip(drives, names):
+        root = d.root.resolve()
+        if out_real == root or root in out_real.parents or (out_real / name) == root:
+            raise TraceNetError(f"--out {out_dir}: the labels would be written into the drive log {d.root}; "
+                                "choose a folder outside the drives")
+    # one run per folder: two runs into one --out would interleave label files and index
+    with folder_lock(out_dir, "labelling"):
+        return _label_into(drives, names, out_dir, params, log, figures, overlays)
+
+
+def _label_into(drives, names, out_dir, params, log, figures, overlays):
+    from runtime.drivelog import atomic_write_text
+    from tracenet import __version__
+
+    from . import figures as figs
+    from .labelset import write_labels
+    from .quality import (absent_quality, compare, extras_quality, format_summary, summarise, summarise_absent,
+                          summarise_extras)
+
     if len(drives) == 1:
         _say(log, "warning: only one drive: the angular speed is that drive's own, with no averaging across drives")
 
@@ -218,9 +239,9 @@ def label_drives(drive_paths, out_dir, params: LabelParams = LabelParams(), log=
     for i, d in enumerate(drives):
         trs, breaks = drive_tracks(i, d.poses.t, d.poses.p, d.poses.q, params.features, name=str(d.root))
         for b in breaks:
-            _say(log, f"warning: {d.name}: pose {b.kind} at t={b.time:.2f} s ({b.detail}); the drive is split there")
+            _say(log, f"warning: {names[i]}: pose {b.kind} at t={b.time:.2f} s ({b.detail}); the drive is split there")
         if not trs:
-            _say(log, f"warning: {d.name}: no piece of at least {params.features.min_piece_m} m of travel; "
+            _say(log, f"warning: {names[i]}: no piece of at least {params.features.min_piece_m} m of travel; "
                       f"its frames stay unlabelled")
         tracks.extend(trs)
         per_drive.append(trs)
@@ -240,15 +261,19 @@ def label_drives(drive_paths, out_dir, params: LabelParams = LabelParams(), log=
     for i, d in enumerate(drives):
         p, q, valid = d.frame_poses()
         poses.append((p, q, valid))
+        if valid.sum() < 0.5 * len(d):  # e.g. images.txt on an epoch clock, poses.txt on one from boot
+            _say(log, f"warning: {names[i]}: only {int(valid.sum())} of {len(d)} frames lie within the poses' time "
+                      f"span (frames {d.frame_times[0]:.3f}-{d.frame_times[-1]:.3f} s, poses {d.poses.t[0]:.3f}-"
+                      f"{d.poses.t[-1]:.3f} s): do images.txt and poses.txt use one clock?")
         labels, reasons = label_drive(by_drive.get(i, []), d.camera, d.frame_times, p, q, valid, params.max_distance)
         for lab in labels:
             lab["image"] = d.frame_paths[lab["frame"]]
         reasons_all.update(reasons)
         counts = Counter(lab["direction"] for lab in labels)
-        _say(log, f"labels {d.name}: {len(labels)}/{len(d)} frames ("
+        _say(log, f"labels {names[i]}: {len(labels)}/{len(d)} frames ("
                   + ", ".join(f"{c} {counts.get(c, 0)}" for c in CLASSES) + ")"
                   + (("; unlabelled: " + ", ".join(f"{k} {v}" for k, v in reasons.items())) if reasons else ""))
-        results.append({"name": d.name, "drive": str(d.root), "frames": len(d), "labels": labels,
+        results.append({"name": names[i], "drive": str(d.root), "frames": len(d), "labels": labels,
                         "reasons": dict(reasons)})
         if d.truth is not None:
             quality_rows.extend(compare(labels, d.truth, len(d)))
@@ -282,6 +307,11 @@ def label_drives(drive_paths, out_dir, params: LabelParams = LabelParams(), log=
                 f"{src} {v['absent']} ({100 * v['wrong']:.1f}% where truth has that direction)"
                 for src, v in absent_summary.items() if v["absent"]))
 
+    if not any(r["labels"] for r in results):
+        raise TraceNetError(f"no frame of the {len(drives)} drive(s) got a label (unlabelled: "
+                            + ", ".join(f"{k} {v}" for k, v in reasons_all.items()) + "); nothing written")
+    # a report left by an earlier run would sit beside this run's index if this one is killed
+    (out_dir / "labels-report.json").unlink(missing_ok=True)
     index_path = write_labels(out_dir, __version__, params.to_dict(), params.seed, results)
     _say(log, f"wrote {index_path}")
     report = {
