@@ -273,6 +273,10 @@ def _frame_statistics_nodes(x, const, node, opset: int, nhwc_uint8: bool, need_s
     # cancellation costs ~1e-11, and it avoids a broadcast Sub over the subsample (0.5 ms here)
     sq64 = spatial_mean(node("Mul", [x64, x64], "squared_double"), "frame_mean_square_double")
     var64 = node("Sub", [sq64, node("Mul", [mu64, mu64], "mean_squared_double")], "frame_var_double")
+    # exact for uint8 pixels, but on the NCHW-float input (already normalised, not integers) a flat
+    # channel's var comes out a hair below 0, and Sqrt of it is NaN in every output: clamp at 0
+    # (the std floor after it keeps the division finite)
+    var64 = node("Max", [var64, const("zero_double", [0.0], np.float64)], "frame_var_clamped_double")
     return mu, to_float_nchw(node("Sqrt", [var64], "frame_std_double"), "frame_std")
 
 

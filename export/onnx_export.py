@@ -20,6 +20,7 @@ import tempfile
 from pathlib import Path
 
 from runtime.errors import TraceNetError
+from runtime.files import fsync_folder
 
 from . import graph, metadata, quantize, verify
 
@@ -100,7 +101,7 @@ def _export(checkpoint, out, temps, input_hw, nhwc_uint8, color, opset, int8, ca
     onnx_model = graph.build_graph(model, opset, nhwc_uint8, color)
     metadata.set_metadata(onnx_model, metadata.metadata_props(layout, grid_note), _doc(cfg, input_hw))
     _save(onnx_model, temps[0])
-    report = {"fp32": _check_fp32(temps[0], layout, model, input_hw, log), "file": str(out)}
+    report = {"fp32": _check_fp32(temps[0], layout, model, input_hw, log, checkpoint), "file": str(out)}
     final = temps[0]
     if int8:
         temps.append(_temp_next_to(out, "int8"))
@@ -108,6 +109,7 @@ def _export(checkpoint, out, temps, input_hw, nhwc_uint8, color, opset, int8, ca
                                eval_drives, calib_frames, max_drop, log)
         final = temps[1]
     os.replace(final, out)
+    fsync_folder(out.parent)  # the rename itself survives a power cut (the robot's model file)
     temps.remove(final)
     report["bytes"] = out.stat().st_size
     log(f"wrote {out} ({report['bytes'] / 1e6:.1f} MB)")
@@ -139,7 +141,17 @@ def _doc(cfg, input_hw) -> str:
             f"for a full frame (declared {input_hw[0]}x{input_hw[1]}); see metadata_props tracenet.*")
 
 
-def _check_fp32(path, layout, model, input_hw, log) -> dict:
+def _check_fp32(path, layout, model, input_hw, log, checkpoint) -> dict:
+    import onnx
+
+    from runtime.layout import parse_layout
+
+    # read the metadata back the way the robot does (runtime.inference.ModelSession): a file the
+    # runtime would refuse at start (a threshold of 1, say) must fail here, naming the checkpoint
+    try:
+        parse_layout(metadata.read_metadata(onnx.load(str(path))))
+    except (TraceNetError, ValueError) as e:
+        raise TraceNetError(f"{checkpoint}: the exported metadata would be refused by the runtime: {e}") from None
     sess = verify.session(path)
     sizes = verify.check_sizes(model.cfg.view_size, input_hw)
     diffs = verify.check_against_torch(sess, layout, model, sizes)

@@ -376,3 +376,25 @@ def test_static_pads_fold_into_the_convs_and_stay_exact(tmp_path):
     lay = dataclasses.replace(lay, input=dataclasses.replace(lay.input, layout="NHWC-uint8", color="BGR"))
     diffs = verify.check_against_torch(verify.session(model.SerializeToString()), lay, net, SIZES)
     assert max(diffs.values()) <= 1e-4
+
+
+def test_metadata_the_runtime_would_refuse_fails_the_export(tmp_path):
+    """The fp32 export never read its metadata back the way the robot does: a checkpoint with a
+    threshold of 1 exported "ok" and the robot refused the file at start. Now the export fails,
+    naming the checkpoint, and leaves no file."""
+    ckpt = tiny_checkpoint(tmp_path / "t1.pt", threshold=1.0)
+    out = tmp_path / "m.onnx"
+    with pytest.raises(TraceNetError, match=r"t1\.pt: the exported metadata would be refused by the runtime: .*threshold"):
+        export_checkpoint(ckpt, out, (314, 628), log=lambda line: None)
+    assert not out.exists() and not list(tmp_path.glob(".m.onnx.*"))
+
+
+def test_the_rename_of_the_model_is_made_durable(tmp_path, monkeypatch):
+    """os.replace alone can be lost with a power cut: the folder is fsynced after it."""
+    from export import onnx_export
+
+    synced = []
+    monkeypatch.setattr(onnx_export, "fsync_folder", lambda folder: synced.append(Path(folder)))
+    out = tmp_path / "models" / "m.onnx"
+    export_checkpoint(tiny_checkpoint(tmp_path / "t.pt"), out, (314, 628), log=lambda line: None)
+    assert out.is_file() and synced == [out.parent]

@@ -163,3 +163,27 @@ def test_a_graph_without_the_normalisation_fails_the_check(photo_ckpt):
     verify.check_against_torch(verify.session(good.SerializeToString()), lay, net, sizes, atol=1e-4)
     with pytest.raises(verify.ExportCheckError, match="differs from torch"):
         verify.check_against_torch(verify.session(bad.SerializeToString()), lay, net, sizes, atol=1e-4)
+
+
+def test_flat_frames_stay_finite_through_the_float_graph(tmp_path):
+    """standardise on the NCHW-float input: var = E[x^2] - E[x]^2 of non-integer values came out
+    a hair below 0 for a flat channel, and Sqrt made every output NaN (a lens cap, a black frame).
+    Each uniform frame must give finite maps, as torch does."""
+    import onnxruntime as ort
+
+    ckpt = tiny_checkpoint(tmp_path / "std.pt", photometric_norm="standardise")
+    out = tmp_path / "float.onnx"
+    export_checkpoint(ckpt, out, (256, 384), nhwc_uint8=False, log=lambda line: None)
+    sess = ort.InferenceSession(str(out), providers=["CPUExecutionProvider"])
+    name = sess.get_inputs()[0].name
+    bad = []
+    for value in np.linspace(-2.2, 2.6, 25):   # the normalised range of 0..255
+        outs = sess.run(None, {name: np.full((1, 3, 256, 384), value, np.float32)})
+        if not all(np.isfinite(o).all() for o in outs):
+            bad.append(round(float(value), 3))
+    textured = verify.probe_frame((256, 384), seed=1).astype(np.float32) / 255.0
+    x = np.ascontiguousarray(textured.transpose(2, 0, 1)[None])
+    x[:, 2] = 0.37                               # one flat channel in a textured frame
+    if not all(np.isfinite(o).all() for o in sess.run(None, {name: x})):
+        bad.append("one flat channel")
+    assert bad == []
