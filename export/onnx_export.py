@@ -70,7 +70,7 @@ def export_checkpoint(checkpoint, out, input_hw=(314, 628), nhwc_uint8: bool = T
         raise TraceNetError(f"{out}: is a folder; give the model file's name, e.g. {out / 'model.onnx'}")
     color = color or ("BGR" if nhwc_uint8 else "RGB")
     if int8:
-        eval_drives = _evaluation_drives(calib, eval_drives, log)
+        eval_drives = _evaluation_drives(calib, eval_drives, log, input_hw)
     temps = [_temp_next_to(out, "fp32")]
     try:
         return _export(checkpoint, out, temps, input_hw, nhwc_uint8, color, opset, int8, calib, eval_drives,
@@ -116,14 +116,24 @@ def _export(checkpoint, out, temps, input_hw, nhwc_uint8, color, opset, int8, ca
     return report
 
 
-def _evaluation_drives(calib, eval_drives, log) -> list:
-    """Checked before any work: calibration drives given, evaluation drives with truth."""
+def _evaluation_drives(calib, eval_drives, log, input_hw) -> list:
+    """Checked before any work: calibration drives given, evaluation drives with truth, all of
+    the input's aspect ratio."""
     from runtime.drivelog import read_drive
 
     if not calib:
         raise TraceNetError("--int8 needs calibration drives: --calib DRIVE...")
-    for p in calib:
-        read_drive(p)
+    for p in [*calib, *eval_drives]:
+        # calibration and the gate resize whole frames; the robot first crops a frame of another
+        # aspect ratio to the input's ([camera] fit = crop), so they would measure a geometry
+        # it never sees
+        cam = read_drive(p).camera
+        want = input_hw[1] / input_hw[0]
+        if abs(cam.width / cam.height - want) > 0.01 * want:
+            raise TraceNetError(f"{p}: {cam.width}x{cam.height} frames, another aspect ratio than the input "
+                                f"{input_hw[1]}x{input_hw[0]}: int8 calibration and its accuracy gate resize whole "
+                                "frames, which the robot would crop first; use drives of the input's aspect ratio, "
+                                "or export at theirs (--input-size)")
     for p in eval_drives:
         if read_drive(p).truth is None:
             raise TraceNetError(f"{p}: no truth.jsonl to measure the int8 accuracy on (--eval-drive)")

@@ -152,3 +152,17 @@ def test_float_convs_zero_quantises_every_convolution(setup, tmp_path):
         producer = {o: n for n in model.graph.node for o in n.output}
         convs = [n for n in model.graph.node if n.op_type == "Conv"]
         assert sum(c.input[1] not in producer for c in convs) == floats, info
+
+
+def test_calibration_drives_of_another_aspect_ratio_are_refused(tmp_path):
+    """Calibration and the accuracy gate resize whole frames; the robot crops a frame of another
+    aspect ratio first, so a 4:3 drive would calibrate on a geometry it never sees: refused before
+    any work, naming the drive."""
+    ckpt = tiny_checkpoint(tmp_path / "t.pt")
+    wide = write_painted_drive(tmp_path / "ok", PAINTED[:2])
+    square = write_painted_drive(tmp_path / "sq", PAINTED[:2], width=320, height=240)
+    for calib, ev in (([square], [wide]), ([wide], [square])):
+        with pytest.raises(TraceNetError, match=r"sq: 320x240 frames, another aspect ratio than the input 628x314"):
+            export_checkpoint(ckpt, tmp_path / "m.onnx", (314, 628), int8=True, calib=calib, eval_drives=ev,
+                              calib_frames=2, log=lambda line: None)
+    assert not (tmp_path / "m.onnx").exists()
