@@ -61,6 +61,7 @@ def _save(onnx_model, path: Path):
 def export_checkpoint(checkpoint, out, input_hw=(314, 628), nhwc_uint8: bool = True, color: str | None = None,
                       opset: int = graph.DEFAULT_OPSET, int8: bool = False, calib=(), eval_drives=(),
                       calib_frames: int = 64, max_drop: float = 1.0, mirror_average: bool = False,
+                      max_distance_increase: float = 0.5,
                       log=print) -> dict:
     """Export checkpoint to out; returns a report (checks, numbers).  See the module docstring.
     mirror_average: the graph also runs the frame's mirror and averages each class's max logit
@@ -74,7 +75,7 @@ def export_checkpoint(checkpoint, out, input_hw=(314, 628), nhwc_uint8: bool = T
     temps = [_temp_next_to(out, "fp32")]
     try:
         return _export(checkpoint, out, temps, input_hw, nhwc_uint8, color, opset, int8, calib, eval_drives,
-                       calib_frames, max_drop, mirror_average, log)
+                       calib_frames, (max_drop, max_distance_increase), mirror_average, log)
     except verify.ExportCheckError as e:
         raise verify.ExportCheckError(f"{checkpoint}: export check failed, nothing written to {out}: {e}") from None
     finally:
@@ -83,7 +84,7 @@ def export_checkpoint(checkpoint, out, input_hw=(314, 628), nhwc_uint8: bool = T
 
 
 def _export(checkpoint, out, temps, input_hw, nhwc_uint8, color, opset, int8, calib, eval_drives, calib_frames,
-            max_drop, mirror_average, log) -> dict:
+            limits, mirror_average, log) -> dict:
     """The work of export_checkpoint; temps (created by it, removed by it) may gain the int8 file."""
     from train.checkpoint import load_checkpoint
 
@@ -106,7 +107,7 @@ def _export(checkpoint, out, temps, input_hw, nhwc_uint8, color, opset, int8, ca
     if int8:
         temps.append(_temp_next_to(out, "int8"))
         report["int8"] = _int8(temps[0], temps[1], layout, grid_note, model, input_hw, calib,
-                               eval_drives, calib_frames, max_drop, log)
+                               eval_drives, calib_frames, limits, log)
         final = temps[1]
     os.replace(final, out)
     fsync_folder(out.parent)  # the rename itself survives a power cut (the robot's model file)
@@ -176,7 +177,8 @@ def _check_fp32(path, layout, model, input_hw, log, checkpoint) -> dict:
 
 
 def _int8(fp32_path, int8_path, layout, grid_note, model, input_hw, calib, eval_drives, n_frames,
-          max_drop, log) -> dict:
+          limits, log) -> dict:
+    max_drop, max_distance_increase = limits
     import onnx
 
     frames = quantize.calibration_frames(calib, n_frames, input_hw)
@@ -216,7 +218,7 @@ def _int8(fp32_path, int8_path, layout, grid_note, model, input_hw, calib, eval_
     log(f"int8: direction accuracy {a32:.1f} % -> {a8:.1f} % ({a8 - a32:+.1f} points) on {where} "
         f"({acc32['frames']} frames); {ms32:.1f} -> {ms8:.1f} ms per {input_hw[1]}x{input_hw[0]} frame "
         f"on 1 thread ({ms32 / ms8:.2f}x)")
-    result["accuracy_drop_points"] = quantize.gate(acc32, acc8, max_drop, where)
+    result["accuracy_drop_points"] = quantize.gate(acc32, acc8, max_drop, where, max_distance_increase)
     stamp({"calibration_drives": [Path(p).name for p in calib],
            "eval": {k: (None if isinstance(v, float) and not math.isfinite(v) else v)  # strict JSON
                     for k, v in result.items() if k != "sliding_window"}})

@@ -140,12 +140,18 @@ def ms_per_frame(paths, layout, hw, threads: int = 1, repeats: int = 15) -> list
     return [1e3 * float(np.median(ts)) for ts in times]
 
 
-def gate(fp32: dict, int8: dict, max_drop: float, where: str) -> float:
-    """Points of direction-level accuracy lost; QuantizationRefused past max_drop."""
+def gate(fp32: dict, int8: dict, max_drop: float, where: str, max_distance_increase: float = 0.5) -> float:
+    """Points of direction-level accuracy lost; QuantizationRefused past max_drop, or when the
+    distance L1 (on correctly found directions) grows by more than max_distance_increase metres:
+    the distance head is quantised too, and existence alone would pass one that clips."""
     a, b = 100 * fp32["direction_accuracy"], 100 * int8["direction_accuracy"]
     drop = a - b
+    hint = "export fp32 instead or calibrate on frames more like the evaluation drive"
     if not np.isfinite(drop) or drop > max_drop:
         raise QuantizationRefused(f"int8 refused: direction-level accuracy on {where} drops {drop:.2f} points "
-                                  f"(fp32 {a:.1f} % -> int8 {b:.1f} %, limit {max_drop:g}); "
-                                  "export fp32 instead or calibrate on frames more like the evaluation drive")
+                                  f"(fp32 {a:.1f} % -> int8 {b:.1f} %, limit {max_drop:g}); {hint}")
+    d32, d8 = fp32.get("distance_l1_m", float("nan")), int8.get("distance_l1_m", float("nan"))
+    if np.isfinite(d32) and not (np.isfinite(d8) and d8 - d32 <= max_distance_increase):
+        raise QuantizationRefused(f"int8 refused: distance L1 on {where} grows from {d32:.2f} m to {d8:.2f} m "
+                                  f"(limit +{max_distance_increase:g} m); {hint}")
     return drop

@@ -113,6 +113,20 @@ def test_gate_refuses_a_drop_of_more_than_one_point():
         gate({"direction_accuracy": float("nan")}, {"direction_accuracy": 0.9}, 1.0, "d")
 
 
+def test_gate_refuses_a_distance_head_that_quantisation_broke():
+    """Existence alone passed an int8 file whose distance head clipped every distance: the L1 on
+    correctly found directions may grow by at most max_distance_increase metres."""
+    fp32 = {"direction_accuracy": 0.85, "distance_l1_m": 1.40}
+    assert gate(fp32, {"direction_accuracy": 0.85, "distance_l1_m": 1.85}, 1.0, "d", 0.5) == pytest.approx(0.0)
+    with pytest.raises(QuantizationRefused, match=r"distance L1 on d grows from 1.40 m to 4.20 m \(limit \+0.5 m\)"):
+        gate(fp32, {"direction_accuracy": 0.85, "distance_l1_m": 4.2}, 1.0, "d", 0.5)
+    with pytest.raises(QuantizationRefused, match="distance L1"):
+        gate(fp32, {"direction_accuracy": 0.85, "distance_l1_m": float("nan")}, 1.0, "d")
+    # no correctly found direction in fp32 either: nothing to compare the distances on
+    assert gate({"direction_accuracy": 0.5, "distance_l1_m": float("nan")},
+                {"direction_accuracy": 0.5, "distance_l1_m": float("nan")}, 1.0, "d") == 0.0
+
+
 def test_int8_needs_an_evaluation_drive_with_truth(setup, tmp_path):
     _, ckpt, _, _, _ = setup
     bare = make_drive(tmp_path / "bare", camera=None, truth=False)
@@ -166,3 +180,11 @@ def test_calibration_drives_of_another_aspect_ratio_are_refused(tmp_path):
             export_checkpoint(ckpt, tmp_path / "m.onnx", (314, 628), int8=True, calib=calib, eval_drives=ev,
                               calib_frames=2, log=lambda line: None)
     assert not (tmp_path / "m.onnx").exists()
+
+
+def test_cli_refuses_a_negative_distance_limit(tmp_path, capsys):
+    from tracenet.cli import main
+
+    ckpt = tiny_checkpoint(tmp_path / "t.pt")
+    assert main(["export", str(ckpt), "--out", str(tmp_path / "m.onnx"), "--int8", "--max-distance-increase", "-1"]) == 1
+    assert capsys.readouterr().err.startswith("error: --max-distance-increase must be 0 or more metres, got -1")

@@ -33,6 +33,8 @@ def add_arguments(p):
                         "(docs/export.md); default off")
     p.add_argument("--max-drop", type=finite_float, default=1.0,
                    help="refuse int8 when direction-level accuracy drops more points than this (default: %(default)s)")
+    p.add_argument("--max-distance-increase", type=finite_float, default=0.5, metavar="M",
+                   help="refuse int8 when the distance L1 grows by more metres than this (default: %(default)s)")
 
 
 def run(args) -> int:
@@ -40,11 +42,13 @@ def run(args) -> int:
 
     if args.calib_frames < 1:
         raise ValueError("--calib-frames must be at least 1")
+    if args.max_distance_increase < 0:
+        raise ValueError(f"--max-distance-increase must be 0 or more metres, got {args.max_distance_increase:g}")
     if (args.calib or args.eval_drive) and not args.int8:
         raise ValueError("--calib / --eval-drive only apply with --int8")
     export_checkpoint(args.checkpoint, args.out, parse_size(args.input_size), nhwc_uint8=args.nhwc_uint8,
                       color=args.color, opset=args.opset, int8=args.int8, calib=args.calib,
                       eval_drives=args.eval_drive, calib_frames=args.calib_frames, max_drop=args.max_drop,
-                      mirror_average=args.mirror_average,
+                      mirror_average=args.mirror_average, max_distance_increase=args.max_distance_increase,
                       log=lambda line: print(line, flush=True))
     return 0
