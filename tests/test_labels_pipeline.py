@@ -39,6 +39,9 @@ def test_label_end_to_end(drives, tmp_path, capsys):
     index = json.loads((out / "labels-index.json").read_text())
     assert index["seed"] == 3 and index["params"]["max_distance"] == 15.0
     assert index["params"]["hmm"]["sweeps"] == 60 and index["params"]["features"]["feature"] == "angular_speed"
+    from train.labels.labelset import input_hashes
+
+    assert [e["inputs"] for e in index["drives"]] == [input_hashes(read_drive(p).root) for p in paths]
     got = read_labels(out / "labels-index.json")
     assert [g[0] for g in got] == [str(read_drive(p).root.resolve()) for p in paths]
     report = json.loads((out / "labels-report.json").read_text())

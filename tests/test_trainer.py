@@ -385,7 +385,9 @@ def test_whole_frames_only_oracle_trains_on_every_truth_frame(tmp_path, capsys):
 @pytest.mark.parametrize("edit, message", [
     ("past_end", "labels.jsonl:12: frame 20: "),
     ("other_image", "labels.jsonl:3: frame 2 is 'images/000009.png' here and 'images/000002.png' in "),
-    ("frame_count", "labelled with 99 frames, the drive has 12 now (re-run tracenet label)")])
+    ("frame_count", "labelled with 99 frames, the drive has 12 now (re-run tracenet label)"),
+    # the localiser re-run on the same frames: every frame still matches, the poses do not
+    ("poses_changed", "poses.txt has changed since it was labelled (re-run tracenet label)")])
 def test_labels_that_do_not_match_their_drive_are_refused_before_training(tmp_path, edit, message):
     """A drive re-recorded or re-imported after `tracenet label`: a label past its last frame, a
     label whose image is another frame's, an index whose frame count is not the drive's ->
@@ -397,10 +399,15 @@ def test_labels_that_do_not_match_their_drive_are_refused_before_training(tmp_pa
         lines[-1] = json.dumps({**json.loads(lines[-1]), "frame": 20})
     elif edit == "other_image":
         lines[2] = json.dumps({**json.loads(lines[2]), "image": "images/000009.png"})
-    else:
+    elif edit == "frame_count":
         idx = json.loads(index.read_text())
         idx["drives"][0]["frames"] = 99
         index.write_text(json.dumps(idx))
+    else:
+        from pathlib import Path
+
+        poses = Path(json.loads(index.read_text())["drives"][0]["drive"]) / "poses.txt"
+        poses.write_text("# localiser re-run\n" + poses.read_text())
     labels.write_text("\n".join(lines) + "\n")
     r = subprocess.run([sys.executable, "-m", "tracenet.cli", "train", str(index), "--out", str(tmp_path / "o")],
                        capture_output=True, text=True, timeout=300)

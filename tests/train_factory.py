@@ -9,6 +9,7 @@ import numpy as np
 
 from runtime.camera import Camera, yaw_to_quat
 from runtime.drivelog import Poses, write_drive
+from train.labels.labelset import input_hashes
 
 DIRECTIONS = ("straight", "left", "right")
 
@@ -50,7 +51,7 @@ def make_labelled_drives(root, n_drives=1, n_frames=12, width=320, height=240, s
         (root / "labels" / drive.name).mkdir(parents=True, exist_ok=True)
         (root / "labels" / drive.name / "labels.jsonl").write_text("".join(json.dumps(r) + "\n" for r in labels))
         entries.append({"name": drive.name, "drive": str(drive.resolve()), "labels": f"{drive.name}/labels.jsonl",
-                        "frames": n_frames, "labelled": len(labels)})
+                        "frames": n_frames, "labelled": len(labels), "inputs": input_hashes(drive)})
     index = root / "labels" / "labels-index.json"
     index.write_text(json.dumps({"version": "test", "params": {}, "seed": seed, "drives": entries}))
     return index

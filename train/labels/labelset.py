@@ -77,8 +77,10 @@ def write_labels(out_dir, version: str, params: dict, seed: int, drives):
                 row["absent"] = list(lab["absent"])
             lines.append(json.dumps(row))
         atomic_write_text(out_dir / rel, "".join(x + "\n" for x in lines))
-        entries.append({"name": name, "drive": str(Path(d["drive"]).resolve()), "labels": rel,
-                        "frames": int(d["frames"]), "labelled": len(d["labels"])})
+        root = Path(d["drive"]).resolve()
+        entries.append({"name": name, "drive": str(root), "labels": rel,
+                        "frames": int(d["frames"]), "labelled": len(d["labels"]),
+                        "inputs": input_hashes(root)})
     index = {"version": version, "params": params, "seed": int(seed), "drives": entries}
     path = out_dir / INDEX_NAME
     atomic_write_text(path, json.dumps(index, indent=1) + "\n")
@@ -178,6 +180,17 @@ def read_drive_labels(path):
     return out
 
 
+# The files of a drive log that a label depends on: its pose, its frame, its pixel frame.
+LABEL_INPUTS = ("poses.txt", "images.txt", "camera.yaml")
+
+
+def input_hashes(drive_root) -> dict:
+    """sha256 of each LABEL_INPUTS file of a drive log, recorded in the index beside its labels."""
+    from runtime.files import sha256_file
+
+    return {name: sha256_file(Path(drive_root) / name) for name in LABEL_INPUTS}
+
+
 def check_against_drives(index_path, drives) -> None:
     """The labels name frames of these drives (DriveLog, in the index's order): each label's
     frame exists and, where the label gives its `image`, it is that frame's image; the index's
@@ -192,6 +205,12 @@ def check_against_drives(index_path, drives) -> None:
             raise LabelFileError(path / INDEX_NAME if path.is_dir() else path,
                                  f"{entry['drive']}: labelled with {entry['frames']} frames, the drive has {n} "
                                  "now (re-run tracenet label)")
+        recorded = entry.get("inputs") or {}  # indices written before 2026-12-24 have none
+        now = input_hashes(drive.root) if recorded else {}
+        for name, digest in recorded.items():
+            if now.get(name) != digest:
+                raise LabelFileError(path / INDEX_NAME if path.is_dir() else path,
+                                     f"{entry['drive']}: {name} has changed since it was labelled (re-run tracenet label)")
         labels = root / entry["labels"]
         with open(labels) as f:
             for line, raw in enumerate(f, start=1):
