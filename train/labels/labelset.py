@@ -55,7 +55,8 @@ def unique_names(names):
 def write_labels(out_dir, version: str, params: dict, seed: int, drives):
     """Write every drive's labels, then the index.
 
-    drives: list of dicts {"name", "drive" (path), "frames" (int), "labels" (list of label dicts)}.
+    drives: list of dicts {"name", "drive" (path), "frames" (int), "labels" (list of label dicts),
+    optionally "inputs" (input_hashes of the drive when it was read; tracenet train checks them)}.
     Returns the index path.
     """
     out_dir = Path(out_dir)
@@ -78,9 +79,11 @@ def write_labels(out_dir, version: str, params: dict, seed: int, drives):
             lines.append(json.dumps(row))
         atomic_write_text(out_dir / rel, "".join(x + "\n" for x in lines))
         root = Path(d["drive"]).resolve()
-        entries.append({"name": name, "drive": str(root), "labels": rel,
-                        "frames": int(d["frames"]), "labelled": len(d["labels"]),
-                        "inputs": input_hashes(root)})
+        entry = {"name": name, "drive": str(root), "labels": rel,
+                 "frames": int(d["frames"]), "labelled": len(d["labels"])}
+        if d.get("inputs"):  # sha256 of the drive's LABEL_INPUTS as labelled (input_hashes)
+            entry["inputs"] = dict(d["inputs"])
+        entries.append(entry)
     index = {"version": version, "params": params, "seed": int(seed), "drives": entries}
     path = out_dir / INDEX_NAME
     atomic_write_text(path, json.dumps(index, indent=1) + "\n")

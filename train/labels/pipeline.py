@@ -198,14 +198,17 @@ def label_drives(drive_paths, out_dir, params: LabelParams = LabelParams(), log=
     from runtime.drivelog import check_image_sample, read_drive
     from runtime.files import folder_lock
 
-    from .labelset import unique_names
+    from .labelset import input_hashes, unique_names
 
     if not drive_paths:
         raise TraceNetError("no drive logs given")
     out_dir = Path(out_dir)
-    drives = []
+    drives, inputs = [], []
     for i, path in enumerate(drive_paths):
         d = read_drive(path)
+        # hashed as read, so the index vouches for the files these labels came from (a file
+        # rewritten while labelling runs is caught by tracenet train, not recorded as current)
+        inputs.append(input_hashes(d.root))
         # labelling reads no pixels, but u / v are in camera.yaml's pixel frame: a drive whose
         # frames were resized (or do not decode) would get labels for another image
         check_image_sample(d)
@@ -220,10 +223,10 @@ def label_drives(drive_paths, out_dir, params: LabelParams = LabelParams(), log=
                                 "choose a folder outside the drives")
     # one run per folder: two runs into one --out would interleave label files and index
     with folder_lock(out_dir, "labelling"):
-        return _label_into(drives, names, out_dir, params, log, figures, overlays)
+        return _label_into(drives, names, inputs, out_dir, params, log, figures, overlays)
 
 
-def _label_into(drives, names, out_dir, params, log, figures, overlays):
+def _label_into(drives, names, inputs, out_dir, params, log, figures, overlays):
     from runtime.drivelog import atomic_write_text
     from tracenet import __version__
 
@@ -274,7 +277,7 @@ def _label_into(drives, names, out_dir, params, log, figures, overlays):
                   + ", ".join(f"{c} {counts.get(c, 0)}" for c in CLASSES) + ")"
                   + (("; unlabelled: " + ", ".join(f"{k} {v}" for k, v in reasons.items())) if reasons else ""))
         results.append({"name": names[i], "drive": str(d.root), "frames": len(d), "labels": labels,
-                        "reasons": dict(reasons)})
+                        "reasons": dict(reasons), "inputs": inputs[i]})
         if d.truth is not None:
             quality_rows.extend(compare(labels, d.truth, len(d)))
     n_extra, n_absent = complete_across_drives(drives, poses, results, by_drive, params.max_distance,
