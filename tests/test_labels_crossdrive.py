@@ -100,6 +100,19 @@ def test_extras_go_through_the_label_files_and_are_checked(tmp_path):
         read_drive_labels(tmp_path / "bad.jsonl")
 
 
+def test_an_unlabelled_frame_of_the_other_drive_does_not_hide_a_labelled_one_beside_it():
+    # b's frames at a's even positions have no label (a drive's last 15 m, the end of its turn):
+    # the match must be b's nearest *labelled* frame, 0.25 m on, not the unlabelled one at 0 m
+    a, b = drive("a", STRAIGHT), drive("b", LEFT_AT_8)
+    logs, poses, tracks = zip(a, b)
+    results = [{"labels": label_drive([tr], CAM, d.frame_times, *pq, MAX_D)[0]} for d, pq, tr in (a, b)]
+    results[1]["labels"] = [lab for lab in results[1]["labels"] if lab["frame"] % 2]
+    complete_across_drives(list(logs), list(poses), results, {0: [a[2]], 1: [b[2]]}, MAX_D, CrossDriveParams())
+    first = results[0]["labels"][0]
+    assert first["frame"] == 0 and [e["direction"] for e in first.get("extra", [])] == ["left"]
+    assert first["extra"][0]["match_m"] == pytest.approx(0.25, abs=0.01)
+
+
 def test_nearest_match_is_the_same_in_chunks():
     from train.labels.crossdrive import _frame_geometry, _nearest_same_way
 

@@ -7,8 +7,8 @@ other drive's future path, projected into *this* frame's camera exactly as `part
 projects the frame's own (its turn's centroid, or its point at max_distance for straight).
 
 For every labelled frame f of drive A and every other drive B:
-  * B's frames within `radius_m` of f's position whose heading is within `heading_deg` of f's
-    (drives in opposite directions never match), the nearest one taken;
+  * B's labelled frames within `radius_m` of f's position whose heading is within `heading_deg`
+    of f's (drives in opposite directions never match), the nearest one taken;
   * if B's own label there names another direction than f's, `label_one` on B's track at that
     time, with f's pose and camera, gives that direction's centre (u, v) and distance in f's
     image; when it projects into the image it becomes an `extra` entry of f's label.
@@ -180,7 +180,13 @@ def complete_across_drives(drives, poses, results, by_drive, max_distance: float
         for b in range(len(drives)):
             if b == a or not by_frame[b]:
                 continue
-            nearest, dist = _nearest_same_way(pa, ya, geo[b], params.radius_m, cos_max)
+            # only B's labelled frames can lend a direction: the nearest valid frame may be one of
+            # B's unlabelled ones (its last 15 m, the end of its turn) while a labelled one lies
+            # beside it within the radius
+            labelled_b = np.zeros(len(geo[b][2]), bool)
+            labelled_b[list(by_frame[b])] = True
+            nearest, dist = _nearest_same_way(pa, ya, (geo[b][0], geo[b][1], geo[b][2] & labelled_b),
+                                              params.radius_m, cos_max)
             for i in np.flatnonzero(np.isfinite(dist)):
                 fb = int(nearest[i])
                 other = by_frame[b].get(fb)
