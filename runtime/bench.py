@@ -364,13 +364,28 @@ def _q(values, q):
     return float(np.quantile(values, q)) if len(values) else float("nan")
 
 
-def frames_between(a, b, n, fps) -> int:
-    """Frames of an n-frame looping drive that came due between processed frames a and b and were
-    not processed.  The index step says it within one pass of the drive; the capture times say
-    how many whole passes a long stall spanned (the index alone wraps them away)."""
+def drive_timeline(drive, fps):
+    """(rel, span) of the looping drive as the daemon's source plays it (sources.PacedSource):
+    each frame's seconds after frame 0 at the drive's own timestamps, and one pass's length
+    (the last frame plus one frame period before the restart)."""
+    from .sources import drive_period
+
+    n = len(drive)
+    times = getattr(drive, "frame_times", None)
+    rel = np.asarray(times, float) - times[0] if times is not None else np.arange(n) / fps
+    return rel, float(rel[-1] + (drive_period(drive) or 1.0 / fps))
+
+
+def frames_between(a, b, rel, span) -> int:
+    """Frames of a looping drive (rel, span: drive_timeline) that came due between processed
+    frames a and b and were not processed.  The index step says it within one pass; the capture
+    times, against the drive's own timeline (a pause in the recording is no drop), say how many
+    whole passes a long stall spanned (the index alone wraps them away)."""
+    n = len(rel)
     step = (b["index"] - a["index"]) % n
-    passes = max(0, round(((b["capture"] - a["capture"]) * fps - step) / n))
-    return step + passes * n - 1
+    expected = (rel[b["index"]] - rel[a["index"]]) % span       # seconds from a to b within one pass
+    passes = max(0, round((b["capture"] - a["capture"] - expected) / span))
+    return max(0, step + passes * n - 1)
 
 
 def analyse(out, drive, fps, t_ready, t_pull, t_back, t_term, t_exit, rc, sampler, cpu, cpu_all, notify_msgs):
@@ -385,13 +400,13 @@ def analyse(out, drive, fps, t_ready, t_pull, t_back, t_term, t_exit, rc, sample
 
     steady = [f for f in frames if f["capture"] >= t_ready + 1.0 and not in_fault(f["capture"]) and f["sent"] <= t_term]
     # dropped: frames of the drive that came due between two processed frames and were not processed
-    n = len(drive)
+    rel, span = drive_timeline(drive, fps)
     dropped = 0
     for a, b in zip(steady, steady[1:]):
         # only the gap across the pull is not a drop; a stall in steady state is, however long
         if t_pull is not None and a["capture"] < t_pull <= b["capture"]:
             continue
-        dropped += frames_between(a, b, n, fps)
+        dropped += frames_between(a, b, rel, span)
     # fps over the steady windows (before the pull, and from 1 s after the camera came back)
     windows = [[f for f in steady if t_pull is None or f["capture"] < t_pull],
                [f for f in steady if t_pull is not None and f["capture"] > t_pull]]

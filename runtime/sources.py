@@ -272,9 +272,24 @@ class V4L2Source:
 DRIVE_RATE_TOLERANCE = 0.10
 
 
+def drive_rate_error(drive, fps: float, source) -> str | None:
+    """Why a drive log cannot be played under [camera] fps (recorded more than
+    DRIVE_RATE_TOLERANCE away from it), or None."""
+    period = drive_period(drive)
+    if period is None:
+        return None
+    own = 1.0 / period if period > 0 else float("inf")
+    if abs(own - fps) <= DRIVE_RATE_TOLERANCE * fps:
+        return None
+    return (f"[camera] fps = {fps:g}, but the drive log {source} plays at its own {own:.3g} fps (median "
+            f"frame period {period * 1000:.0f} ms): set [camera] fps = {own:.3g} so the daemon's frame "
+            "deadlines fit the replay")
+
+
 def check_drive_rate(cfg) -> None:
     """Refuse (ConfigError) a drive-log source recorded at another rate than [camera] fps.  A log
-    that cannot be read now passes: the capture thread reports and retries it."""
+    that cannot be read now (or is not there yet) passes here: the capture thread checks it
+    again on every open (source_factory) and keeps the robot stopped while it fails."""
     from .config import ConfigError
     from .drivelog import read_drive
 
@@ -284,14 +299,9 @@ def check_drive_rate(cfg) -> None:
         drive = read_drive(cfg.source)
     except (TraceNetError, OSError):
         return
-    period = drive_period(drive)
-    if period is None:
-        return
-    own = 1.0 / period if period > 0 else float("inf")
-    if abs(own - cfg.fps) > DRIVE_RATE_TOLERANCE * cfg.fps:
-        raise ConfigError(f"[camera] fps = {cfg.fps:g}, but the drive log {cfg.source} plays at its own "
-                          f"{own:.3g} fps (median frame period {period * 1000:.0f} ms): set [camera] fps = "
-                          f"{own:.3g} so the daemon's frame deadlines fit the replay")
+    err = drive_rate_error(drive, cfg.fps, cfg.source)
+    if err:
+        raise ConfigError(err)
 
 
 def source_factory(cfg, stop: threading.Event):
@@ -304,7 +314,12 @@ def source_factory(cfg, stop: threading.Event):
         if kind == "v4l2":
             return V4L2Source(cfg.source, cfg.fps, cfg.width, cfg.height)
         cls = {"video": VideoFileSource, "images": ImageFolderSource, "drive": DriveLogSource}[kind]
-        return cls(cfg.source, pacer, cfg.fps, cfg.loop)
+        src = cls(cfg.source, pacer, cfg.fps, cfg.loop)
+        # a drive log that appeared, or became readable, after start (check_drive_rate passed it)
+        err = drive_rate_error(src.drive, cfg.fps, cfg.source) if kind == "drive" else None
+        if err:
+            raise CameraLost(err)
+        return src
 
     open_source.pacer = pacer
     return open_source

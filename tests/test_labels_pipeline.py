@@ -233,6 +233,18 @@ def test_labels_are_never_written_into_a_drive_log(drives, tmp_path, capsys):
     assert not any(read_drive(paths[0]).root.glob("labels*")) and not (read_drive(paths[0]).root / "labels").exists()
 
 
+def test_labels_are_never_written_into_another_drive_s_log(drives, tmp_path, capsys):
+    """Drive a (named "b" in its meta.yaml) would write its labels to --out/b, where drive log b
+    lies (named "c", its own labels going to --out/c): refused too."""
+    _, paths = drives
+    _copy_drive(tmp_path / "a", paths[0], meta_name="b")
+    _copy_drive(tmp_path / "b", paths[1], meta_name="c")
+    rc, _, err = run(["label", str(tmp_path / "a"), str(tmp_path / "b"), "--out", str(tmp_path), *SWEEPS,
+                      "--no-figures"], capsys)
+    assert rc == 1 and "would be written into the drive log" in err, err
+    assert not (tmp_path / "b" / "labels.jsonl").exists()
+
+
 def test_a_second_labelling_into_one_folder_is_refused(drives, tmp_path, capsys):
     from runtime.files import folder_lock
 
@@ -294,4 +306,4 @@ def test_two_drives_of_one_name_are_told_apart_everywhere(drives, tmp_path, caps
     report = json.loads((tmp_path / "o" / "labels-report.json").read_text())
     assert [r["name"] for r in report["drives"]] == ["run", "run_2"]
     froms = {e["from"] for _, labels in read_labels(tmp_path / "o") for lab in labels for e in lab.get("extra", [])}
-    assert froms <= {"run", "run_2"}
+    assert froms == {"run", "run_2"}   # each drive lends under its own unique name

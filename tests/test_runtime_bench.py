@@ -74,13 +74,16 @@ def test_default_half_way_pull_must_also_end_before_the_run(tmp_path, monkeypatc
         cmd.run(_bench_args(tmp_path, seconds=20.0, pull_for=-1.0))
 
 
-def _analyse_frames(tmp_path, frames, t_pull=None, t_back=None, n=1000):
+def _analyse_frames(tmp_path, frames, t_pull=None, t_back=None, n=1000, frame_times=None):
     import types
+
+    import numpy as np
 
     from runtime import bench
 
     (tmp_path / "frames.jsonl").write_text("".join(json.dumps(f) + "\n" for f in frames))
-    drive = type("Drive", (), {"truth": None, "__len__": lambda self: n})()
+    times = np.arange(n) * 0.04 if frame_times is None else np.asarray(frame_times, float)
+    drive = type("Drive", (), {"truth": None, "__len__": lambda self: n, "frame_times": times})()
     sampler = types.SimpleNamespace(samples=[], hwm_mb=0.0)
     t_term = frames[-1]["sent"] + 0.1
     return bench.analyse(tmp_path, drive, 25.0, 0.0, t_pull, t_back, t_term, t_term + 0.1, 0, sampler,
@@ -114,6 +117,28 @@ def test_a_stall_longer_than_a_pass_of_the_drive_counts_every_frame(tmp_path):
     stalled = [frame(k) for k in range(400) if not 100 <= k < 250]
     assert _analyse_frames(tmp_path, stalled, n=n)["steady"]["dropped"] == 150
     assert _analyse_frames(tmp_path, [frame(k) for k in range(400)], n=n)["steady"]["dropped"] == 0
+
+
+def test_a_pause_in_the_recording_is_not_a_drop(tmp_path):
+    """A 100-frame, 25 fps drive with a 3 s pause after frame 49: the daemon's source plays it at
+    its own timestamps, so frames 49 and 50 come 3.04 s apart every pass. Counted against n / fps
+    per pass that gap looked like a whole pass missed (100 dropped per pass)."""
+    import numpy as np
+
+    n = 100
+    rel = np.arange(n) * 0.04 + np.where(np.arange(n) >= 50, 3.0, 0.0)   # (n,) s after frame 0
+    span = rel[-1] + 0.04                                                  # one pass, then the restart
+
+    def frame(k):
+        cap = (k // n) * span + rel[k % n]
+        return {"index": k % n, "capture": cap, "sent": cap + 0.01, "counter": k % 15,
+                "wanted": "straight", "command": "straight"}
+
+    every = [frame(k) for k in range(400)]
+    assert _analyse_frames(tmp_path, every, n=n, frame_times=rel)["steady"]["dropped"] == 0
+    # a stall is still one: the 20 frames after frame 120 (second pass) not processed
+    stalled = [f for k, f in enumerate(every) if not 121 <= k < 141]
+    assert _analyse_frames(tmp_path, stalled, n=n, frame_times=rel)["steady"]["dropped"] == 20
 
 
 def _children(pid):

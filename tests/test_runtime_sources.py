@@ -66,6 +66,20 @@ def test_drive_log_paced_at_its_own_timestamps(tmp_path):
     np.testing.assert_allclose(np.diff([r[1] for r in reads]), 0.025, atol=1e-6)
 
 
+def test_a_drive_log_at_another_rate_is_refused_on_every_open(tmp_path):
+    """check_drive_rate at start passes a log that is not there yet; when it appears, recorded at
+    40 fps under fps = 25, each open is a lost camera naming the rates (the robot stays stopped)."""
+    cfg = CameraConfig(source=str(tmp_path / "d"), kind="drive", fps=25.0)
+    open_source = source_factory(cfg, threading.Event())
+    with pytest.raises(CameraLost):
+        open_source()                     # not there yet
+    write_painted_drive(tmp_path / "d", [{}] * 4, fps=40.0, width=240, height=224)
+    with pytest.raises(CameraLost, match=r"fps = 25, but the drive log .* plays at its own 40 fps"):
+        open_source()
+    ok = source_factory(CameraConfig(source=str(tmp_path / "d"), kind="drive", fps=38.0), threading.Event())
+    assert ok().n == 4                    # within 10 %
+
+
 def test_pacing_survives_a_reopen_and_counts_missed_frames(tmp_path):
     folder = _folder(tmp_path / "f", 50)
     pacer = Pacer(threading.Event())

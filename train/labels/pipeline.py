@@ -216,9 +216,10 @@ def label_drives(drive_paths, out_dir, params: LabelParams = LabelParams(), log=
         _say(log, f"[{i + 1}/{len(drive_paths)}] read {d.root}: {len(d)} frames, {len(d.poses)} poses")
     names = unique_names([d.name for d in drives])  # the names of the label folders, used everywhere
     out_real = out_dir.resolve()
-    for d, name in zip(drives, names):
+    targets = {out_real / name for name in names}   # every drive's label folder, not only its own
+    for d in drives:
         root = d.root.resolve()
-        if out_real == root or root in out_real.parents or (out_real / name) == root:
+        if out_real == root or root in out_real.parents or root in targets:
             raise TraceNetError(f"--out {out_dir}: the labels would be written into the drive log {d.root}; "
                                 "choose a folder outside the drives")
     # one run per folder: two runs into one --out would interleave label files and index
