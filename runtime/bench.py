@@ -439,7 +439,7 @@ def analyse(out, drive, fps, t_ready, t_pull, t_back, t_term, t_exit, rc, sample
             truth_n += 1
             truth_ok += ok
             # settled: the truth has not changed for k frames and the filter has seen them (no gap)
-            recent = [sets[(f["index"] - j) % n] for j in range(k_settle)]
+            recent = [sets[(f["index"] - j) % len(drive)] for j in range(k_settle)]
             seen = frames[max(0, i - k_settle + 1): i + 1]
             warm = len(seen) == k_settle and seen[-1]["capture"] - seen[0]["capture"] < 0.3
             if warm and all(s == recent[0] for s in recent):
