@@ -100,6 +100,22 @@ def test_resume_with_other_options_is_refused_naming_them(tmp_path):
     train(cfg(tmp_path, "cut", epochs=3, threads=2), resume=True, progress=False)
 
 
+def test_resume_with_other_labels_is_refused(tmp_path):
+    """The labels' path may change on --resume (a moved folder), what they say may not: here
+    tracenet label "re-ran" and one frame lost its label."""
+    import shutil
+
+    train(cfg(tmp_path, "cut", epochs=3, _stop_after_epochs=1), progress=False)
+    moved = tmp_path / "moved"
+    shutil.copytree(tmp_path / "labels", moved)
+    train(cfg(tmp_path, "cut", epochs=3, _stop_after_epochs=2, labels=str(moved / "labels-index.json")), resume=True,
+          progress=False)
+    rows = next(moved.glob("*/labels.jsonl"))
+    rows.write_text("".join(rows.read_text().splitlines(keepends=True)[1:]))
+    with pytest.raises(ValueError, match=r"labels in \S+ are not those the run was trained on"):
+        train(cfg(tmp_path, "cut", epochs=3, labels=str(moved / "labels-index.json")), resume=True, progress=False)
+
+
 def test_whole_frames_from_drives_of_two_sizes_are_refused_before_training(tmp_path):
     # full_batch stacks whole frames into one tensor: before, a numpy error at some later step
     a = json.loads(make_labelled_drives(tmp_path / "a").read_text())

@@ -3,8 +3,9 @@
 Recipe (CPU-sized version of the paper's): batches of class-balanced views (S / P / N in equal
 proportions), AdamW with warm-up and cosine decay, loss weights from the running magnitudes.
 An epoch is a fixed number of steps; after every epoch the checkpoint `last.pt` is written
-atomically (weights, optimiser, loss balancer, RNG state), so `--resume` after a kill loses
-at most one epoch, and a resumed run continues the same random stream.
+atomically (weights, optimiser, loss balancer, options, a digest of the labels), so `--resume`
+after a kill loses at most one epoch; each epoch draws from its own generator (seed, rank,
+epoch), so a resumed run continues the same random stream with no RNG state saved.
 
 Distributed: under `torchrun --nproc-per-node N`, each process draws its own views (seed +
 rank) and DistributedDataParallel averages the gradients (gloo on CPU, NCCL on GPUs); rank 0
@@ -13,6 +14,7 @@ writes checkpoints and logs.
 from __future__ import annotations
 
 import csv
+import hashlib
 import json
 import math
 import os
@@ -322,6 +324,13 @@ def _train_into(out: Path, cfg: TrainConfig, resume: bool, progress: bool, world
         model.load_state_dict(payload["extra"].get("trained_weights", payload["model"]))
 
     drive_paths, examples = examples_from_labels(cfg.labels)
+    # what the labels say, not where they lie: --resume may read them from another folder, but
+    # not other labels (a re-run of tracenet label into the same folder, another index)
+    labels_digest = hashlib.sha256(repr(([p.name for p in drive_paths], examples)).encode()).hexdigest()
+    if payload is not None and payload["extra"].get("labels_digest", labels_digest) != labels_digest:
+        raise ValueError(f"--resume {last}: the labels in {cfg.labels} are not those the run was trained on "
+                         "(tracenet label re-run, or another labels index); resume with the same labels, "
+                         "or train into another --out")
     held = {i for i, p in enumerate(drive_paths) if p.name in set(cfg.hold_out)}
     if len(held) != len(set(cfg.hold_out)):
         found = {drive_paths[i].name for i in held}
@@ -473,7 +482,7 @@ def _train_into(out: Path, cfg: TrainConfig, resume: bool, progress: bool, world
                 f"{k} {v:.3f}" for k, v in mean.items()) + f"  val top-1 {val['val_top1']:.3f}"
                   f"  val ml-recall {val['val_ml_recall']:.3f}  ({row['seconds']} s)", flush=True)
             extra = {"balancer": loss_fn.balancer.state_dict(), "train_config": asdict(cfg),
-                     "classes": list(CLASSES), "val": val}
+                     "classes": list(CLASSES), "val": val, "labels_digest": labels_digest}
             if average is not None:
                 extra |= {"weight_average": average.state_dict(), "trained_weights": unwrap(model).state_dict()}
             save_checkpoint(last, shipped, mcfg, opt, epoch=epoch, extra=extra)
