@@ -271,6 +271,44 @@ def test_install_service_new_model_updates_the_kept_pin(tmp_path):
     assert load_config(conf).model.sha256 == sha256_file(first)
 
 
+def test_install_service_leaves_the_old_model_when_the_kept_config_does_not_load(tmp_path):
+    """The kept config is read before the model is replaced: with a typo in it the install fails,
+    naming the key, and the old model stays under its old pin (it used to be replaced first, so
+    once the typo was fixed the daemon refused the new model)."""
+    from runtime.inference import sha256_file
+
+    first = save_model(tmp_path / "a.onnx", height=256, width=384)
+    root = _install(tmp_path, "--model", str(first))
+    conf = root / "etc/tracenet/runtime.toml"
+    conf.write_text(conf.read_text().replace("[filter]", "[filter]\nkk = 3"))
+    second = save_model(tmp_path / "b.onnx", height=256, width=320)
+    r = subprocess.run([sys.executable, "-m", "tracenet.cli", "install-service", "--root", str(root), "--venv",
+                        sys.prefix, "--model", str(second)], cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 1 and r.stderr.startswith("error:") and "kk" in r.stderr, r.stderr
+    assert sha256_file(root / "var/lib/tracenet/model.onnx") == sha256_file(first)
+
+
+def test_install_service_files_are_readable_by_the_service_whatever_the_umask(tmp_path):
+    """sudo keeps the caller's umask: under 077 the config folder, the config and the model were
+    0700 / 0600 root, unreadable to the service user."""
+    import stat
+
+    model = save_model(tmp_path / "m.onnx", height=256, width=384)
+    root = tmp_path / "root"
+    r = subprocess.run(["sh", "-c", 'umask 077 && exec "$@"', "sh", sys.executable, "-m", "tracenet.cli",
+                        "install-service", "--root", str(root), "--venv", sys.prefix, "--model", str(model)],
+                       cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    for rel in ("etc/tracenet", "etc/tracenet/runtime.toml", "var/lib/tracenet", "var/lib/tracenet/model.onnx"):
+        mode = stat.S_IMODE((root / rel).stat().st_mode)
+        assert mode & 0o004, f"{rel}: {oct(mode)} is not readable by others"
+    # a second install (a model update) says to restart the running service; the first does not
+    assert "systemctl restart tracenet-runtime.service" not in r.stdout
+    again = subprocess.run([sys.executable, "-m", "tracenet.cli", "install-service", "--root", str(root), "--venv",
+                            sys.prefix, "--model", str(model)], cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert again.returncode == 0 and "systemctl restart tracenet-runtime.service" in again.stdout, again.stderr
+
+
 def test_install_service_does_not_claim_a_pin_a_kept_config_lacks(tmp_path):
     root = tmp_path / "root"
     conf = root / "etc/tracenet/runtime.toml"

@@ -74,6 +74,18 @@ def _stage(root, path):
 
 def run(args) -> int:
     import os
+
+    # the service user must read what root installs: sudo keeps the caller's umask, and a
+    # hardened 027 / 077 made /etc/tracenet, the venv and the model unreadable to it
+    old = os.umask(0o022)
+    try:
+        return _install(args)
+    finally:
+        os.umask(old)
+
+
+def _install(args) -> int:
+    import os
     import re
     import shutil
     import subprocess
@@ -118,14 +130,20 @@ def run(args) -> int:
         print(f"venv: {venv} -> {src}")
     elif not (venv / "bin" / "tracenet").exists():
         print(f"venv: creating {venv} and installing {repo} (robot part, no torch) ...", flush=True)
-        subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True)
-        subprocess.run([str(venv / "bin" / "pip"), "install", "-q", str(repo)], check=True)
+        for cmd in ([sys.executable, "-m", "venv", str(venv)], [str(venv / "bin" / "pip"), "install", "-q", str(repo)]):
+            if subprocess.run(cmd).returncode != 0:
+                raise OSError(f"{venv}: '{' '.join(cmd)}' failed (its output is above); pip needs a package "
+                              "index or a wheel mirror. Remove the half-made venv before trying again")
     else:
         print(f"venv: {venv} already there")
 
     # 2. the model and the configuration
     config_path = _stage(root, f"{confdir}/runtime.toml")
     text = (units / "runtime.toml").read_text()
+    # a kept config is read before the model is replaced: one that does not load must leave
+    # the old model and its pin in place, not a new model the old pin refuses
+    keep = config_path.exists() and not args.force
+    loads = _kept_model_path(config_path) if keep and args.model else None
     if args.model:
         from runtime.inference import sha256_file
 
@@ -138,10 +156,10 @@ def run(args) -> int:
         written.append(dest)
         pin = f'sha256 = "{sha256_file(dest)}"'
         text = re.sub(r'(?m)^sha256 = ""', pin, text, count=1)
-    if config_path.exists() and not args.force:
+    if keep:
         if not args.model:
             print(f"config: {config_path} kept (--force overwrites it)")
-        elif (loads := _kept_model_path(config_path)) != _model_path():
+        elif loads != _model_path():
             # a pin of the new model on the file it does load would stop the daemon
             print(f"config: {config_path} kept; its [model] path is {loads}, not the model just installed "
                   f"at {_model_path()}, so its pin was left as it is (set path = \"{_model_path()}\" to run "
@@ -162,9 +180,11 @@ def run(args) -> int:
         put(f"{confdir}/runtime.toml", text)
 
     # 3. the units, with the paths of this install
+    unit_path = "/etc/systemd/system/tracenet-runtime.service"
+    update = _stage(root, unit_path).exists()   # a running service must be restarted to see it
     service = (units / "tracenet-runtime.service").read_text()
     service = service.replace("/opt/tracenet", prefix).replace("/etc/tracenet", confdir)
-    put("/etc/systemd/system/tracenet-runtime.service", service)
+    put(unit_path, service)
     put("/etc/systemd/network/80-can0.network", (units / "80-can0.network").read_text())
     if args.vcan:
         put("/etc/systemd/network/80-vcan0.netdev", (units / "80-vcan0.netdev").read_text())
@@ -182,5 +202,7 @@ def run(args) -> int:
               "service: it will not start. Make the venv from a system Python (e.g. /usr/bin/python3 -m tracenet.cli "
               "install-service), or add a drop-in with ProtectHome=read-only", file=sys.stderr)
     print("to finish (as root): systemd-sysusers && systemctl daemon-reload && systemctl restart systemd-networkd"
-          " && systemctl enable --now tracenet-runtime.service")
+          " && systemctl enable --now tracenet-runtime.service"
+          + (" && systemctl restart tracenet-runtime.service   (already installed: enable --now does not restart "
+             "a running service, which would keep the old model)" if update else ""))
     return 0
