@@ -309,6 +309,19 @@ def test_install_service_files_are_readable_by_the_service_whatever_the_umask(tm
     assert again.returncode == 0 and "systemctl restart tracenet-runtime.service" in again.stdout, again.stderr
 
 
+def test_install_service_says_in_one_line_that_pip_failed(tmp_path):
+    """No package index (PIP_NO_INDEX): the venv's pip install fails; that is an error naming the
+    venv and what pip needs, not 'a bug'."""
+    import os
+
+    env = {**os.environ, "PIP_NO_INDEX": "1", "PIP_FIND_LINKS": str(tmp_path / "no-wheels")}
+    r = subprocess.run([sys.executable, "-m", "tracenet.cli", "install-service", "--root", str(tmp_path / "root")],
+                       cwd=REPO, capture_output=True, text=True, timeout=300, env=env)
+    last = r.stderr.strip().splitlines()[-1]
+    assert r.returncode == 1 and last.startswith("error: ") and "pip needs a package index" in last, r.stderr
+    assert "a bug" not in r.stderr
+
+
 def test_install_service_does_not_claim_a_pin_a_kept_config_lacks(tmp_path):
     root = tmp_path / "root"
     conf = root / "etc/tracenet/runtime.toml"
