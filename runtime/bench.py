@@ -441,7 +441,9 @@ def analyse(out, drive, fps, t_ready, t_pull, t_back, t_term, t_exit, rc, sample
             # settled: the truth has not changed for k frames and the filter has seen them (no gap)
             recent = [sets[(f["index"] - j) % len(drive)] for j in range(k_settle)]
             seen = frames[max(0, i - k_settle + 1): i + 1]
-            warm = len(seen) == k_settle and seen[-1]["capture"] - seen[0]["capture"] < 0.3
+            # (no frame of the drive skipped between them; a fixed 0.3 s window never held 5 frames
+            # of a 10 fps drive, so the campus bench reported no settled frame at all)
+            warm = len(seen) == k_settle and all(frames_between(a, b, rel, span) == 0 for a, b in zip(seen, seen[1:]))
             if warm and all(s == recent[0] for s in recent):
                 settled_n += 1
                 settled_ok += ok

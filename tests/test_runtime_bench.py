@@ -74,7 +74,7 @@ def test_default_half_way_pull_must_also_end_before_the_run(tmp_path, monkeypatc
         cmd.run(_bench_args(tmp_path, seconds=20.0, pull_for=-1.0))
 
 
-def _analyse_frames(tmp_path, frames, t_pull=None, t_back=None, n=1000, frame_times=None):
+def _analyse_frames(tmp_path, frames, t_pull=None, t_back=None, n=1000, frame_times=None, truth=None):
     import types
 
     import numpy as np
@@ -83,7 +83,7 @@ def _analyse_frames(tmp_path, frames, t_pull=None, t_back=None, n=1000, frame_ti
 
     (tmp_path / "frames.jsonl").write_text("".join(json.dumps(f) + "\n" for f in frames))
     times = np.arange(n) * 0.04 if frame_times is None else np.asarray(frame_times, float)
-    drive = type("Drive", (), {"truth": None, "__len__": lambda self: n, "frame_times": times})()
+    drive = type("Drive", (), {"truth": truth, "__len__": lambda self: n, "frame_times": times})()
     sampler = types.SimpleNamespace(samples=[], hwm_mb=0.0)
     t_term = frames[-1]["sent"] + 0.1
     return bench.analyse(tmp_path, drive, 25.0, 0.0, t_pull, t_back, t_term, t_term + 0.1, 0, sampler,
@@ -139,6 +139,26 @@ def test_a_pause_in_the_recording_is_not_a_drop(tmp_path):
     # a stall is still one: the 20 frames after frame 120 (second pass) not processed
     stalled = [f for k, f in enumerate(every) if not 121 <= k < 141]
     assert _analyse_frames(tmp_path, stalled, n=n, frame_times=rel)["steady"]["dropped"] == 20
+
+
+def test_settled_frames_are_counted_on_a_10_fps_drive(tmp_path):
+    """Settled: the truth unchanged for 5 frames, all processed. A fixed 0.3 s window never held
+    5 frames at 10 fps (the campus's rate), so the bench reported 'settled frames: nan %'."""
+    import numpy as np
+
+    n = 60
+    truth = [{"affordances": [{"direction": "straight"}]}] * n
+
+    def frame(k):
+        return {"index": k % n, "capture": k * 0.1, "sent": k * 0.1 + 0.01, "counter": k % 15,
+                "wanted": "straight", "command": "straight"}
+
+    r = _analyse_frames(tmp_path, [frame(k) for k in range(120)], n=n, frame_times=np.arange(n) * 0.1, truth=truth)
+    assert r["truth"]["settled_frames"] >= 100 and r["truth"]["settled_agree"] == 1.0
+    # a frame skipped: the next four are not settled (the filter has not seen an unbroken run)
+    gap = [frame(k) for k in range(120) if k != 50]
+    r2 = _analyse_frames(tmp_path, gap, n=n, frame_times=np.arange(n) * 0.1, truth=truth)
+    assert r2["truth"]["settled_frames"] == r["truth"]["settled_frames"] - 5
 
 
 def _children(pid):
