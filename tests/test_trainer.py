@@ -100,6 +100,24 @@ def test_resume_with_other_options_is_refused_naming_them(tmp_path):
     train(cfg(tmp_path, "cut", epochs=3, threads=2), resume=True, progress=False)
 
 
+def test_resume_checks_options_the_checkpoint_predates_or_does_not_know(tmp_path):
+    """A checkpoint written before an option existed ran at its default (a new value was accepted);
+    an option this code does not know is named; a file with no saved options is refused in one
+    line (it was a KeyError, 'a bug')."""
+    train(cfg(tmp_path, "cut", epochs=3, _stop_after_epochs=1), progress=False)
+    last = tmp_path / "cut" / "last.pt"
+    p = torch.load(last, weights_only=True)
+    del p["extra"]["train_config"]["ml_pos_weight"]
+    p["extra"]["train_config"]["future_option"] = 7
+    torch.save(p, last)
+    with pytest.raises(ValueError, match=r"ml_pos_weight: 1\.0 -> 3\.0.*future_option: 7 -> \(unknown"):
+        train(cfg(tmp_path, "cut", epochs=3, ml_pos_weight=3.0), resume=True, progress=False)
+    p["extra"] = {}
+    torch.save(p, last)
+    with pytest.raises(ValueError, match=r"not a checkpoint of tracenet train"):
+        train(cfg(tmp_path, "cut", epochs=3), resume=True, progress=False)
+
+
 def test_resume_with_other_labels_is_refused(tmp_path):
     """The labels' path may change on --resume (a moved folder), what they say may not: here
     tracenet label "re-ran" and one frame lost its label."""

@@ -108,8 +108,12 @@ def resume_differences(saved: dict, cfg: TrainConfig) -> list:
     balancing, the schedule or the views from the middle on."""
     now = json.loads(json.dumps(asdict(cfg)))      # tuples -> lists, as in the saved copy
     saved = json.loads(json.dumps(saved))
-    return [f"{k}: {saved.get(k)!r} -> {now[k]!r}" for k in now
-            if k not in RESUME_MAY_CHANGE and k in saved and saved[k] != now[k]]
+    # a field the checkpoint predates ran at its default; one this code does not know is an
+    # option it cannot honour
+    default = json.loads(json.dumps(asdict(TrainConfig(labels=cfg.labels, out=cfg.out))))
+    changed = [f"{k}: {saved.get(k, default[k])!r} -> {now[k]!r}" for k in now
+               if k not in RESUME_MAY_CHANGE and saved.get(k, default[k]) != now[k]]
+    return changed + [f"{k}: {saved[k]!r} -> (unknown to this version)" for k in saved if k not in now]
 
 
 def _device():
@@ -305,7 +309,10 @@ def _train_into(out: Path, cfg: TrainConfig, resume: bool, progress: bool, world
     payload = read_payload(last) if resume and last.exists() else None
     if resume and payload is None and rank == 0:
         print(f"no checkpoint at {last}: starting fresh")
-    if payload is not None and "train_config" in payload.get("extra", {}):
+    if payload is not None and not {"train_config", "balancer"} <= set(payload.get("extra", {})):
+        raise ValueError(f"--resume {last}: not a checkpoint of tracenet train (no saved options or loss "
+                         "balance); train into another --out")
+    if payload is not None:
         changed = resume_differences(payload["extra"]["train_config"], cfg)
         if changed:
             raise ValueError(f"--resume {last}: the options differ from the run it continues ({'; '.join(changed)}); "
