@@ -370,9 +370,7 @@ def drive_timeline(drive, fps):
     (the last frame plus one frame period before the restart)."""
     from .sources import drive_period
 
-    n = len(drive)
-    times = getattr(drive, "frame_times", None)
-    rel = np.asarray(times, float) - times[0] if times is not None else np.arange(n) / fps
+    rel = np.asarray(drive.frame_times, float) - drive.frame_times[0]
     return rel, float(rel[-1] + (drive_period(drive) or 1.0 / fps))
 
 
@@ -439,7 +437,7 @@ def analyse(out, drive, fps, t_ready, t_pull, t_back, t_term, t_exit, rc, sample
             truth_n += 1
             truth_ok += ok
             # settled: the truth has not changed for k frames and the filter has seen them (no gap)
-            recent = [sets[(f["index"] - j) % len(drive)] for j in range(k_settle)]
+            recent = [sets[(f["index"] - j) % len(rel)] for j in range(k_settle)]
             seen = frames[max(0, i - k_settle + 1): i + 1]
             # (no frame of the drive skipped between them; a fixed 0.3 s window never held 5 frames
             # of a 10 fps drive, so the campus bench reported no settled frame at all)
