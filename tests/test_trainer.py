@@ -458,3 +458,24 @@ def test_a_second_training_into_the_same_folder_is_refused_and_the_first_untouch
         with pytest.raises(FolderInUse, match="busy: in use by another training"):
             train(cfg(tmp_path, "busy", epochs=1), resume=True, progress=False)
     assert first.read_bytes() == before
+
+
+def test_a_fresh_run_into_a_folder_holding_a_run_is_refused_unless_overwrite(tmp_path):
+    """A forgotten --resume must not overwrite a run epoch by epoch; --overwrite replaces it
+    whole (the old checkpoint first, so a kill in the new run's first epoch cannot resume it)."""
+    first = train(cfg(tmp_path, "run", epochs=2), progress=False)
+    before = first.read_bytes()
+    with pytest.raises(ValueError, match=r"run: holds a training run \(last.pt, epoch 2 of 2\); --resume"):
+        train(cfg(tmp_path, "run", epochs=1, seed=5), progress=False)
+    assert first.read_bytes() == before
+    with pytest.raises(ValueError, match="give one of them"):
+        train(cfg(tmp_path, "run", epochs=1), resume=True, overwrite=True, progress=False)
+    # half-written metrics / plot from a killed run go too
+    (tmp_path / "run" / ".metrics.csv.ab12cd34.tmp").write_text("epoch\n")
+    (tmp_path / "run" / ".learning-curves.png.ab12cd34.png").write_bytes(b"\x89PNG")
+    replaced = train(cfg(tmp_path, "run", epochs=1, seed=5), overwrite=True, progress=False)
+    fresh = train(cfg(tmp_path, "other", epochs=1, seed=5), progress=False)
+    a, b = weights(replaced), weights(fresh)
+    assert read_payload(replaced)["epoch"] == 0 and all(torch.equal(a[k], b[k]) for k in a)
+    assert [r["epoch"] for r in csv.DictReader(open(tmp_path / "run" / "metrics.csv"))] == ["1"]
+    assert not [p.name for p in (tmp_path / "run").iterdir() if p.name.startswith(".") and p.name != ".lock"]

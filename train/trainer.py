@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from runtime.errors import TraceNetError
 from runtime.files import atomic_path, atomic_write_text, folder_lock, remove_stale_temps
 from train.checkpoint import read_payload, save_checkpoint, unwrap
 from train.dataset import FrameStore, ViewSampler, examples_from_labels, teacher_examples, truth_examples
@@ -273,8 +274,19 @@ def _step(opt, total, average, model, parts, sums, counts) -> None:
             counts[k] = counts.get(k, 0) + 1
 
 
-def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path:
+def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, overwrite: bool = False) -> Path:
+    """Train into cfg.out -> its last.pt.  A folder that already holds a run (last.pt) is
+    continued with resume=True, replaced with overwrite=True, and refused otherwise: a fresh
+    run there would overwrite the first one's checkpoint epoch by epoch (a forgotten
+    --resume)."""
     world, rank = _dist_info()
+    if resume and overwrite:
+        raise ValueError("--resume continues the run in --out, --overwrite replaces it: give one of them")
+    held = _run_in(Path(cfg.out))
+    if held and not (resume or overwrite):
+        # every rank sees the same folder, so every rank refuses (none waits in a barrier)
+        raise ValueError(f"{cfg.out}: holds a training run ({held}); --resume continues it, --overwrite "
+                         "replaces it, or train into another --out")
     frames_only = cfg.batch_size == 0   # whole frames only: one forward pass per step, BatchNorm trains on them
     if frames_only and cfg.full_frames < 1:
         raise ValueError("--batch 0 trains on whole frames only: give --full-frames N (N >= 1)")
@@ -294,16 +306,35 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True) -> Path
     # one run per folder: a second training into this --out would overwrite the first one's
     # checkpoints and delete its half-written ones as stale; the ranks of one torchrun run share it
     with folder_lock(out, "training") if rank == 0 else nullcontext():
-        return _train_into(out, cfg, resume, progress, world, rank, frames_only)
+        return _train_into(out, cfg, resume, progress, world, rank, frames_only, overwrite)
+
+
+def _run_in(out: Path) -> str:
+    """'' when `out` holds no training run, else what it holds ("last.pt, epoch 3 of 10")."""
+    last = out / "last.pt"
+    if not last.is_file():
+        return ""
+    try:
+        p = read_payload(last)
+        return f"last.pt, epoch {p['epoch'] + 1} of {p['extra']['train_config']['epochs']}"
+    except (TraceNetError, KeyError, TypeError):
+        return "last.pt"
 
 
 def _train_into(out: Path, cfg: TrainConfig, resume: bool, progress: bool, world: int, rank: int,
-                frames_only: bool) -> Path:
+                frames_only: bool, overwrite: bool = False) -> Path:
     """train() once its checks have passed and it holds `out`."""
     last = out / "last.pt"
     if rank == 0:
         for stale in remove_stale_temps(last):  # a kill inside torch.save (~90 MB for vgg16 each)
             print(f"removed {stale.name}, a checkpoint half-written when an earlier run was killed")
+        for name, suffix in (("metrics.csv", ".tmp"), ("learning-curves.png", ".png"), ("train-config.json", ".tmp")):
+            remove_stale_temps(out / name, suffix)   # a kill inside their atomic writes
+        if overwrite:
+            # the old run goes first: its checkpoint beside the new run's metrics would be
+            # resumed as if it were the new run's after a kill in the first epoch
+            for name in ("last.pt", "metrics.csv", "learning-curves.png", "train-config.json"):
+                (out / name).unlink(missing_ok=True)
 
     mcfg = TraceNetConfig.from_dict(dict(cfg.model)) if cfg.model else TraceNetConfig()
     payload = read_payload(last) if resume and last.exists() else None
@@ -485,6 +516,10 @@ def _train_into(out: Path, cfg: TrainConfig, resume: bool, progress: bool, world
                    "loss_centre": mean.get("centre", ""), **val}
             with open(csv_path, "a") as f:
                 f.write(",".join(str(row[k]) for k in fields) + "\n")
+                # on disk before the checkpoint that follows it: after a power cut last.pt is
+                # never an epoch ahead of its metrics (a resume then keeps rows up to last.pt's)
+                f.flush()
+                os.fsync(f.fileno())
             print(f"epoch {epoch + 1}/{cfg.epochs}  " + "  ".join(
                 f"{k} {v:.3f}" for k, v in mean.items()) + f"  val top-1 {val['val_top1']:.3f}"
                   f"  val ml-recall {val['val_ml_recall']:.3f}  ({row['seconds']} s)", flush=True)

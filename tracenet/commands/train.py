@@ -91,6 +91,8 @@ def add_arguments(p):
     p.add_argument("--hold-out", action="append", default=[], metavar="DRIVE_NAME",
                    help="leave this drive's labels out of training (repeatable)")
     p.add_argument("--resume", action="store_true", help="continue from --out/last.pt")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace the run --out holds (without it, or --resume, a folder holding last.pt is refused)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -169,6 +171,6 @@ def run(args) -> int:
                       oracle=args.oracle_truth, model=model, teacher=args.teacher,
                       teacher_band=tuple(args.teacher_band), init=args.init)
     cfg.branch_names()
-    last = train(cfg, resume=args.resume, progress=not args.quiet)
+    last = train(cfg, resume=args.resume, progress=not args.quiet, overwrite=args.overwrite)
     print(f"checkpoint: {last}")
     return 0
