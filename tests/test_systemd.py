@@ -338,9 +338,15 @@ def test_install_service_warns_when_protecthome_hides_the_python(tmp_path):
     """ProtectHome=yes hides /home, /root and /run/user from the service: a venv made from a
     Python there cannot start, and install-service says so (it still installs: a staging root
     may be built on a developer's machine)."""
+    import tempfile
+
     from tracenet.commands.install_service import hidden_python
 
-    venv = tmp_path / "venv"
+    if not os.path.isdir("/dev/shm"):
+        pytest.skip("no /dev/shm for a venv outside the folders the unit hides")
+    # the fake venv outside /tmp (PrivateTmp= hides that too, tested below): only its base
+    # Python's place is under test here
+    venv = Path(tempfile.mkdtemp(dir="/dev/shm")) / "venv"
     (venv / "bin").mkdir(parents=True)
     (venv / "bin" / "python").write_text("")
     (venv / "pyvenv.cfg").write_text("home = /home/alice/.pyenv/versions/3.11.7/bin\ninclude-system-site-packages = false\n")
@@ -351,6 +357,8 @@ def test_install_service_warns_when_protecthome_hides_the_python(tmp_path):
     (venv / "pyvenv.cfg").write_text("home = /usr/bin\n")
     assert hidden_python(venv) == ""
     assert hidden_python("/root/x") == "/root/x" and hidden_python("/rooted") == ""
+    assert hidden_python("/tmp/venv") == "/tmp/venv" and hidden_python("/var/tmp/v") == "/var/tmp/v"
+    shutil.rmtree(venv.parent)
 
 
 def test_install_service_leaves_the_pin_of_a_kept_config_that_loads_another_model(tmp_path):
@@ -371,3 +379,47 @@ def test_install_service_leaves_the_pin_of_a_kept_config_that_loads_another_mode
     assert load_config(conf).model.sha256 == sha256_file(other)   # still the file it loads
     assert f"its [model] path is {other}, not the model just installed" in r.stdout
     assert "pin updated" not in r.stdout
+
+
+def test_the_units_sandbox_is_read_from_the_unit_file():
+    """run --check and install-service warn from what the unit says, not from a copy of it."""
+    from tracenet.service_sandbox import SOURCE_UNIT, read_sandbox, unreachable
+
+    sb = read_sandbox(SOURCE_UNIT.read_text())
+    assert sb.hidden == ("/home", "/root", "/run/user") and sb.private == ("/tmp", "/var/tmp")
+    assert "/var/lib/tracenet" in sb.writable and "/var/log/tracenet" in sb.writable
+    lines = unreachable({"model.path": "/home/bob/m.onnx", "camera.source": "/dev/video0",
+                         "camera.calibration": "/tmp/camera.yaml"},
+                        {"debug.stats_path": "/var/lib/tracenet/stats.json", "debug.snapshot_dir": "/srv/snaps",
+                         "debug.frame_log": "/tmp/frames.csv", "debug.candump_log": ""}, sb)
+    assert lines == ["model.path /home/bob/m.onnx: hidden from the service (ProtectHome= covers /home)",
+                     "camera.calibration /tmp/camera.yaml: the service has its own empty /tmp (PrivateTmp=yes)",
+                     "debug.snapshot_dir /srv/snaps: read-only to the service (ProtectSystem=strict; it may write "
+                     "/var/lib/tracenet, /var/log/tracenet)",
+                     "debug.frame_log /tmp/frames.csv: written to the service's private /tmp, gone when it stops "
+                     "(PrivateTmp=yes)"]
+    # a drop-in that relaxes the sandbox relaxes the warnings
+    relaxed = read_sandbox(SOURCE_UNIT.read_text() + "\n[Service]\nProtectHome=read-only\nPrivateTmp=no\n"
+                           "ReadWritePaths=/srv/snaps\n")
+    assert unreachable({"model.path": "/home/bob/m.onnx", "camera.calibration": "/tmp/camera.yaml"},
+                       {"debug.snapshot_dir": "/srv/snaps/today", "debug.stats_path": "/home/bob/s.json"},
+                       relaxed) == ["debug.stats_path /home/bob/s.json: read-only to the service (ProtectHome=read-only)"]
+
+
+def test_run_check_warns_about_paths_the_service_cannot_reach(tmp_path, capsys):
+    """A config valid for a shell (model in /tmp, stats into the repo) passes run --check, with a
+    warning per path the service's sandbox hides or makes read-only."""
+    from tracenet.cli import main
+
+    import tempfile
+
+    in_tmp = Path(tempfile.mkdtemp(dir="/tmp"))   # tmp_path need not be under /tmp (TMPDIR)
+    model = save_model(in_tmp / "m.onnx", height=256, width=384)
+    p = tmp_path / "runtime.toml"
+    p.write_text(f'[model]\npath = "{model}"\nwarmup_runs = 1\n[camera]\nsource = "/dev/video0"\n'
+                 f'[debug]\nstats_path = "/var/lib/tracenet/stats.json"\n')
+    assert main(["run", "--config", str(p), "--check"]) == 0
+    err = capsys.readouterr().err
+    assert err.startswith(f"warning: model.path {model}: the service has its own empty /tmp"), err
+    assert "stats_path" not in err and len(err.strip().splitlines()) == 1
+    shutil.rmtree(in_tmp)

@@ -41,16 +41,16 @@ def add_arguments(p):
     p.add_argument("--force", action="store_true", help="overwrite an existing runtime.toml")
 
 
-# The unit's ProtectHome=yes makes these unreachable to the service: a venv (or the Python it was
-# made from) in one of them cannot start.
-HIDDEN_FROM_SERVICE = ("/home", "/root", "/run/user")
-
-
 def hidden_python(venv) -> str:
-    """Where the service could not reach the venv's interpreter (ProtectHome=yes): the path
-    under /home, /root or /run/user of the venv itself or of its base Python (pyvenv.cfg
-    `home`), or "" when neither is."""
+    """Where the service could not reach the venv's interpreter (the unit's ProtectHome= and
+    PrivateTmp=, read from the unit this installs): the path under /home, /root, /run/user,
+    /tmp or /var/tmp of the venv itself or of its base Python (pyvenv.cfg `home`), or "" when
+    neither is."""
     from pathlib import Path
+
+    from tracenet.service_sandbox import SOURCE_UNIT, read_sandbox, under
+
+    sb = read_sandbox(SOURCE_UNIT.read_text())
 
     venv = Path(venv).resolve()
     places = [str(venv)]
@@ -61,7 +61,7 @@ def hidden_python(venv) -> str:
             if key.strip() == "home" and value.strip():
                 places.append(str(Path(value.strip()).resolve()))
     for place in places:
-        if any(place == top or place.startswith(top + "/") for top in HIDDEN_FROM_SERVICE):
+        if under(place, (*sb.hidden, *sb.private)):
             return place
     return ""
 
@@ -198,9 +198,9 @@ def _install(args) -> int:
         print(f"wrote {w}")
     hidden = hidden_python(venv)
     if hidden:  # said last, where it is read, and after any error that stops the install
-        print(f"warning: the venv's Python lies under {hidden}, which the unit's ProtectHome=yes hides from the "
-              "service: it will not start. Make the venv from a system Python (e.g. /usr/bin/python3 -m tracenet.cli "
-              "install-service), or add a drop-in with ProtectHome=read-only", file=sys.stderr)
+        print(f"warning: the venv's Python lies under {hidden}, which the unit's ProtectHome= / PrivateTmp= hide "
+              "from the service: it will not start. Make the venv from a system Python (e.g. /usr/bin/python3 -m "
+              "tracenet.cli install-service), or add a drop-in with ProtectHome=read-only", file=sys.stderr)
     print("to finish (as root): systemd-sysusers && systemctl daemon-reload && systemctl restart systemd-networkd"
           " && systemctl enable --now tracenet-runtime.service"
           + (" && systemctl restart tracenet-runtime.service   (already installed: enable --now does not restart "

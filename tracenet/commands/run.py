@@ -16,6 +16,22 @@ def add_arguments(p):
                    help="only validate the configuration and load the model, then exit (0 = good)")
 
 
+def _warn_unreachable(cfg) -> None:
+    """Paths the systemd unit's sandbox hides from the service or makes read-only: the config is
+    valid, but `systemctl start` would fail on them (or lose what it writes)."""
+    import sys
+
+    from tracenet.service_sandbox import unit_sandbox, unreachable
+
+    unit, sb = unit_sandbox()
+    reads = {"model.path": cfg.model.path, "camera.source": cfg.camera.source,
+             "camera.calibration": cfg.camera.calibration}
+    writes = {"debug.snapshot_dir": cfg.debug.snapshot_dir, "debug.stats_path": cfg.debug.stats_path,
+              "debug.candump_log": cfg.debug.candump_log, "debug.frame_log": cfg.debug.frame_log}
+    for line in unreachable(reads, writes, sb):
+        print(f"warning: {line}, under {unit}", file=sys.stderr)
+
+
 def run(args) -> int:
     from dataclasses import replace
 
@@ -41,6 +57,7 @@ def run(args) -> int:
         from runtime.sources import check_drive_rate
 
         check_drive_rate(cfg.camera)  # as the daemon does at start
+        _warn_unreachable(cfg)
         print(f"{args.config}: configuration valid; model {m.path} loads ({s.width}x{s.height} "
               f"{s.layout.input.layout}, classes {', '.join(s.layout.classes)})")
         return 0

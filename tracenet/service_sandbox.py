@@ -1,0 +1,97 @@
+"""What the systemd unit's sandbox lets the service see and write, read from the unit file itself.
+
+`tracenet run --check` warns about runtime.toml paths the service could not reach, and
+`tracenet install-service` about a venv it could not start; both read the directives
+(ProtectHome=, PrivateTmp=, ProtectSystem=, StateDirectory=, LogsDirectory=, ReadWritePaths=)
+from the unit, so a changed unit changes the warnings with it.  Only the directives our unit
+uses are modelled; what this does not model it does not warn about.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+UNIT_NAME = "tracenet-runtime.service"
+SOURCE_UNIT = Path(__file__).resolve().parents[1] / "systemd" / UNIT_NAME
+INSTALLED_UNIT = Path("/etc/systemd/system") / UNIT_NAME
+HOME_PLACES = ("/home", "/root", "/run/user")   # what ProtectHome= covers (systemd.exec(5))
+TMP_PLACES = ("/tmp", "/var/tmp")               # what PrivateTmp= replaces
+
+
+@dataclass(frozen=True)
+class Sandbox:
+    hidden: tuple = ()          # empty or absent for the service (ProtectHome=yes|tmpfs)
+    private: tuple = ()         # the service's own empty copy, gone when it stops (PrivateTmp=yes)
+    read_only_home: bool = False
+    writable: tuple | None = None  # ProtectSystem=strict: only these (None: not strict)
+
+
+def under(path: str, places) -> str:
+    """The first of `places` that `path` lies in (or is), else ""."""
+    return next((p for p in places if path == p or path.startswith(p.rstrip("/") + "/")), "")
+
+
+def read_sandbox(text: str) -> Sandbox:
+    values: dict[str, list[str]] = {}
+    section = ""
+    for line in text.splitlines():
+        line = line.strip()
+        if line.startswith("[") and line.endswith("]"):
+            section = line
+        elif section == "[Service]" and "=" in line and not line.startswith(("#", ";")):
+            key, _, value = line.partition("=")
+            values.setdefault(key.strip(), []).append(value.strip())
+
+    def last(key, default=""):
+        return values.get(key, [default])[-1].lower()
+
+    def words(key):
+        return [w.lstrip("-+") for v in values.get(key, []) for w in v.split()]
+
+    truthy = ("yes", "true", "1", "on")
+    home = last("ProtectHome")
+    private = TMP_PLACES if last("PrivateTmp") in truthy else ()
+    writable = None
+    if last("ProtectSystem") == "strict":
+        writable = (*[f"/var/lib/{d}" for d in words("StateDirectory")],
+                    *[f"/var/log/{d}" for d in words("LogsDirectory")],
+                    *[f"/var/cache/{d}" for d in words("CacheDirectory")],
+                    *[f"/run/{d}" for d in words("RuntimeDirectory")],
+                    *words("ReadWritePaths"), *private, "/dev", "/proc", "/sys")
+    return Sandbox(hidden=HOME_PLACES if home in (*truthy, "tmpfs") else (), private=private,
+                   read_only_home=home == "read-only", writable=writable)
+
+
+def unit_sandbox() -> tuple[Path | None, Sandbox]:
+    """The installed unit's sandbox where there is one, else the source tree's; (None, an empty
+    Sandbox) where neither is here (a wheel without the systemd/ folder)."""
+    for unit in (INSTALLED_UNIT, SOURCE_UNIT):
+        if unit.is_file():
+            return unit, read_sandbox(unit.read_text(errors="replace"))
+    return None, Sandbox()
+
+
+def unreachable(reads: dict, writes: dict, sb: Sandbox) -> list[str]:
+    """One line per path the service could not read (`reads`: name -> path) or keep what it
+    writes (`writes`); empty paths are skipped."""
+    out = []
+    for name, path in reads.items():
+        if not path or not path.startswith("/"):
+            continue
+        if top := under(path, sb.hidden):
+            out.append(f"{name} {path}: hidden from the service (ProtectHome= covers {top})")
+        elif top := under(path, sb.private):
+            out.append(f"{name} {path}: the service has its own empty {top} (PrivateTmp=yes)")
+    for name, path in writes.items():
+        if not path or not path.startswith("/"):
+            continue
+        if top := under(path, sb.hidden):
+            out.append(f"{name} {path}: hidden from the service (ProtectHome= covers {top})")
+        elif top := under(path, sb.private):
+            out.append(f"{name} {path}: written to the service's private {top}, gone when it stops (PrivateTmp=yes)")
+        elif sb.read_only_home and under(path, HOME_PLACES):
+            out.append(f"{name} {path}: read-only to the service (ProtectHome=read-only)")
+        elif sb.writable is not None and not under(path, sb.writable):
+            out.append(f"{name} {path}: read-only to the service (ProtectSystem=strict; it may write "
+                       f"{', '.join(p for p in sb.writable if p.startswith('/var/') and p not in sb.private)})")
+    return out
