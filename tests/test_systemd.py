@@ -406,6 +406,19 @@ def test_the_units_sandbox_is_read_from_the_unit_file():
                        relaxed) == ["debug.stats_path /home/bob/s.json: read-only to the service (ProtectHome=read-only)"]
 
 
+def test_an_installed_units_drop_ins_count(tmp_path):
+    from tracenet.service_sandbox import SOURCE_UNIT, unit_sandbox
+
+    unit = tmp_path / "tracenet-runtime.service"
+    unit.write_text(SOURCE_UNIT.read_text())
+    assert unit_sandbox(unit)[1].private == ("/tmp", "/var/tmp")
+    (tmp_path / "tracenet-runtime.service.d").mkdir()
+    (tmp_path / "tracenet-runtime.service.d" / "10-tmp.conf").write_text("[Service]\nPrivateTmp=no\n")
+    where, sb = unit_sandbox(unit)
+    assert where == unit and sb.private == () and sb.hidden == ("/home", "/root", "/run/user")
+    assert unit_sandbox(tmp_path / "absent.service")[0] == SOURCE_UNIT
+
+
 def test_run_check_warns_about_paths_the_service_cannot_reach(tmp_path, capsys):
     """A config valid for a shell (model in /tmp, stats into the repo) passes run --check, with a
     warning per path the service's sandbox hides or makes read-only."""

@@ -62,12 +62,14 @@ def read_sandbox(text: str) -> Sandbox:
                    read_only_home=home == "read-only", writable=writable)
 
 
-def unit_sandbox() -> tuple[Path | None, Sandbox]:
-    """The installed unit's sandbox where there is one, else the source tree's; (None, an empty
-    Sandbox) where neither is here (a wheel without the systemd/ folder)."""
-    for unit in (INSTALLED_UNIT, SOURCE_UNIT):
+def unit_sandbox(installed: Path = INSTALLED_UNIT) -> tuple[Path | None, Sandbox]:
+    """The installed unit's sandbox (with its drop-ins) where there is one, else the source
+    tree's; (None, an empty Sandbox) where neither is here (a wheel without systemd/)."""
+    for unit in (installed, SOURCE_UNIT):
         if unit.is_file():
-            return unit, read_sandbox(unit.read_text(errors="replace"))
+            # drop-ins (systemctl edit) override the unit, in name order, as systemd reads them
+            parts = [unit, *sorted(unit.with_name(unit.name + ".d").glob("*.conf"))]
+            return unit, read_sandbox("\n".join(p.read_text(errors="replace") for p in parts))
     return None, Sandbox()
 
 
