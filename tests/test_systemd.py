@@ -175,6 +175,35 @@ def test_install_service_lays_out_everything(tmp_path):
     assert "u tracenet" in (root / "usr/lib/sysusers.d/tracenet.conf").read_text()
 
 
+def test_install_service_keeps_an_edited_unit_and_network_file(tmp_path):
+    """A re-install (a model update) must not undo what an engineer changed in the unit or the
+    CAN link: an edited file is kept and the new one written beside it; an unedited one is
+    updated; --force replaces, saving the edit."""
+    root = _install(tmp_path)
+    net = root / "etc/systemd/network/80-can0.network"
+    unit = root / "etc/systemd/system/tracenet-runtime.service"
+    manifest = root / "opt/tracenet/install-manifest.json"
+    assert manifest.is_file()
+    net.write_text(net.read_text().replace("BitRate=500000", "BitRate=250000"))
+    r = subprocess.run([sys.executable, "-m", "tracenet.cli", "install-service", "--root", str(root),
+                        "--venv", sys.prefix, "--vcan"], cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and f"warning: {net} was edited since the last install and is kept" in r.stderr, r.stderr
+    assert "BitRate=250000" in net.read_text()
+    assert (net.parent / "80-can0.network.tracenet-new").read_text() == (UNITS / "80-can0.network").read_text()
+    assert unit.read_text() == (UNITS / "tracenet-runtime.service").read_text() and r.stderr.count("was edited") == 1
+    # still edited against the version the installer wrote: kept again, not adopted as ours
+    _install(tmp_path)
+    assert "BitRate=250000" in net.read_text()
+    # an install older than the manifest: the file is replaced and the old one saved
+    manifest.unlink()
+    unit.write_text(unit.read_text() + "# older\n")
+    _install(tmp_path)
+    assert unit.read_text() == (UNITS / "tracenet-runtime.service").read_text()
+    assert (unit.parent / "tracenet-runtime.service.tracenet-old").read_text().endswith("# older\n")
+    _install(tmp_path, "--force")
+    assert net.read_text() == (UNITS / "80-can0.network").read_text()
+
+
 def test_install_service_refuses_a_bad_model(tmp_path):
     bad = tmp_path / "bad.onnx"
     bad.write_bytes(b"nope")

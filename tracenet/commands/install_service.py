@@ -66,6 +66,18 @@ def hidden_python(venv) -> str:
     return ""
 
 
+def _read_manifest(path) -> dict:
+    """{robot path: sha256} of what the last install wrote; {} before the first (or an install
+    older than the manifest)."""
+    import json
+
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return {}
+    return {str(k): str(v) for k, v in data.items()} if isinstance(data, dict) else {}
+
+
 def _stage(root, path):
     from pathlib import Path
 
@@ -85,6 +97,7 @@ def run(args) -> int:
 
 
 def _install(args) -> int:
+    import json
     import os
     import re
     import shutil
@@ -102,13 +115,30 @@ def _install(args) -> int:
         if not str(getattr(args, opt)).startswith("/"):
             raise ValueError(f"--{opt.replace('_', '-')} must be an absolute path on the robot")
     root, prefix, confdir = Path(args.root), args.prefix.rstrip("/"), args.config_dir.rstrip("/")
-    written = []
+    written, kept_edits = [], []
+    # what the last install wrote, by path and sha256: a file that differs from it was edited on
+    # the robot, and is kept (the new one beside it), as dpkg keeps an edited conffile
+    manifest_path = _stage(root, f"{prefix}/install-manifest.json")
+    manifest = _read_manifest(manifest_path)
 
-    def put(path, text, mode=0o644):
+    def put(path, text, mode=0o644, conffile=False):
+        import hashlib
+
         dest = _stage(root, path)
+        new_sha = hashlib.sha256(text.encode()).hexdigest()
+        if conffile and dest.is_file() and not args.force:
+            old = dest.read_text(errors="replace")
+            old_sha = hashlib.sha256(old.encode()).hexdigest()
+            if old_sha not in (new_sha, manifest.get(path, old_sha)):   # edited since we wrote it
+                atomic_write_text(dest.with_name(dest.name + ".tracenet-new"), text)
+                kept_edits.append(dest)   # the manifest keeps the last version this installer wrote
+                return
+            if path not in manifest and old_sha != new_sha:   # from an install that kept no record
+                atomic_write_text(dest.with_name(dest.name + ".tracenet-old"), old)
         atomic_write_text(dest, text)
         os.chmod(dest, mode)
         written.append(dest)
+        manifest[path] = new_sha
 
     if args.model:  # refuse a model the daemon would refuse, before a venv is made or linked
         from runtime.inference import ModelSession
@@ -184,18 +214,23 @@ def _install(args) -> int:
     update = _stage(root, unit_path).exists()   # a running service must be restarted to see it
     service = (units / "tracenet-runtime.service").read_text()
     service = service.replace("/opt/tracenet", prefix).replace("/etc/tracenet", confdir)
-    put(unit_path, service)
-    put("/etc/systemd/network/80-can0.network", (units / "80-can0.network").read_text())
+    put(unit_path, service, conffile=True)
+    put("/etc/systemd/network/80-can0.network", (units / "80-can0.network").read_text(), conffile=True)
     if args.vcan:
-        put("/etc/systemd/network/80-vcan0.netdev", (units / "80-vcan0.netdev").read_text())
-        put("/etc/systemd/network/80-vcan0.network", (units / "80-vcan0.network").read_text())
+        put("/etc/systemd/network/80-vcan0.netdev", (units / "80-vcan0.netdev").read_text(), conffile=True)
+        put("/etc/systemd/network/80-vcan0.network", (units / "80-vcan0.network").read_text(), conffile=True)
     put("/usr/lib/sysusers.d/tracenet.conf", (units / "tracenet.sysusers").read_text())
     docs = repo / "docs" / "runtime.md"
     if docs.is_file():
         put(f"{prefix}/docs/runtime.md", docs.read_text())
 
+    atomic_write_text(manifest_path, json.dumps(manifest, indent=2, sort_keys=True) + "\n")
     for w in written:
         print(f"wrote {w}")
+    for k in kept_edits:
+        print(f"warning: {k} was edited since the last install and is kept; the new version is "
+              f"{k.name}.tracenet-new beside it (merge it, or --force to replace; a drop-in survives "
+              "updates)", file=sys.stderr)
     hidden = hidden_python(venv)
     if hidden:  # said last, where it is read, and after any error that stops the install
         print(f"warning: the venv's Python lies under {hidden}, which the unit's ProtectHome= / PrivateTmp= hide "
