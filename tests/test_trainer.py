@@ -190,8 +190,15 @@ def wrap(m, *a, **k):
     captured["m"] = m
     return real_ddp(m, *a, **k)
 torch.nn.parallel.DistributedDataParallel = wrap
+real_loss = T.TraceNetLoss
+def loss(*a, **k):
+    captured["loss"] = real_loss(*a, **k)
+    return captured["loss"]
+T.TraceNetLoss = loss
 T.train(cfg, progress=False)
 torch.save(captured["m"].state_dict(), os.path.join(cfg.out, f"rank{os.environ['RANK']}.pt"))
+with open(os.path.join(cfg.out, f"balancer{os.environ['RANK']}.json"), "w") as f:
+    json.dump(captured["loss"].balancer.ema, f)
 real_destroy()
 """)
     env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=os.getcwd())
@@ -209,6 +216,11 @@ real_destroy()
         assert torch.allclose(r0[k], r1[k], atol=1e-6), k
     saved = read_payload(tmp_path / "ddp" / "last.pt")["model"]
     assert all(torch.equal(saved[k], r0[k]) for k in saved)
+    # the loss balance is the processes' common one (each kept its own before), so the
+    # checkpoint's balancer is every process's and a resume gives each what it had
+    b0, b1 = (json.loads((tmp_path / "ddp" / f"balancer{r}.json").read_text()) for r in (0, 1))
+    assert set(b0) == {"ml", "distance", "top1"} and all(b0[k] is not None for k in b0)
+    assert b0 == b1
 
 
 def test_frozen_blocks_do_not_change(tmp_path):

@@ -126,6 +126,21 @@ def top1_loss(logits, target):
     return F.cross_entropy(logits, target, ignore_index=-1)
 
 
+def _mean_over_processes(names, values: dict) -> dict:
+    """Under DistributedDataParallel: each loss's mean over the processes that had it this step,
+    so that every process keeps the same running magnitudes (the checkpoint holds process 0's,
+    and a resumed run gives them to all); one process: `values` as they are."""
+    import torch.distributed as dist
+
+    if not (dist.is_available() and dist.is_initialized()) or dist.get_world_size() == 1:
+        return values
+    # (value, present) per name, summed over the processes
+    device = torch.device("cuda", torch.cuda.current_device()) if dist.get_backend() == "nccl" else "cpu"
+    t = torch.tensor([[values.get(n, 0.0), float(n in values)] for n in names], dtype=torch.float64, device=device)
+    dist.all_reduce(t)
+    return {n: float(t[i, 0] / t[i, 1]) for i, n in enumerate(names) if t[i, 1] > 0}
+
+
 class LossBalancer:
     """Weights inversely proportional to each loss's running (EMA) magnitude.
 
@@ -146,11 +161,9 @@ class LossBalancer:
         self.ema = {n: None for n in self.names}
 
     def update(self, losses: dict):
-        for n in self.names:
-            v = losses.get(n)
-            if v is None:
-                continue
-            v = float(v.detach())
+        values = {n: float(losses[n].detach()) for n in self.names if losses.get(n) is not None}
+        values = _mean_over_processes(self.names, values)
+        for n, v in values.items():
             self.ema[n] = v if self.ema[n] is None else self.momentum * self.ema[n] + (1 - self.momentum) * v
 
     def weights(self) -> dict:
