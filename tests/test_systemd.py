@@ -204,6 +204,23 @@ def test_install_service_keeps_an_edited_unit_and_network_file(tmp_path):
     assert net.read_text() == (UNITS / "80-can0.network").read_text()
 
 
+def test_install_service_for_another_can_interface(tmp_path):
+    """A controller on can1: the unit must wait for can1 (waiting for a can0 that never comes
+    holds each start 90 s) and networkd must bring can1 up."""
+    from tracenet.service_sandbox import read_sandbox
+
+    root = _install(tmp_path, "--can-interface", "can1")
+    unit = (root / "etc/systemd/system/tracenet-runtime.service").read_text()
+    assert read_sandbox(unit).can_devices == ("can1",) and "can0.device" not in unit
+    net = root / "etc/systemd/network/80-can1.network"
+    assert "\nName=can1\n" in net.read_text() and not (root / "etc/systemd/network/80-can0.network").exists()
+    assert read_sandbox((UNITS / "tracenet-runtime.service").read_text()).can_devices == ("can0",)
+    r = subprocess.run([sys.executable, "-m", "tracenet.cli", "install-service", "--root", str(tmp_path / "r2"),
+                        "--venv", sys.prefix, "--can-interface", "can 1/x"], cwd=REPO, capture_output=True,
+                       text=True, timeout=120)
+    assert r.returncode == 1 and r.stderr.startswith("error: --can-interface 'can 1/x': not a network interface name")
+
+
 def test_install_service_refuses_a_bad_model(tmp_path):
     bad = tmp_path / "bad.onnx"
     bad.write_bytes(b"nope")
@@ -464,4 +481,10 @@ def test_run_check_warns_about_paths_the_service_cannot_reach(tmp_path, capsys):
     err = capsys.readouterr().err
     assert err.startswith(f"warning: model.path {model}: the service has its own empty /tmp"), err
     assert "stats_path" not in err and len(err.strip().splitlines()) == 1
+    # a [can] channel the unit does not wait for
+    p.write_text(p.read_text() + '[can]\ninterface = "socketcan"\nchannel = "can1"\n')
+    assert main(["run", "--config", str(p), "--check"]) == 0
+    err = capsys.readouterr().err
+    assert 'warning: [can] channel = "can1", but' in err and "waits for can0" in err
+    assert "install-service --can-interface can1" in err
     shutil.rmtree(in_tmp)

@@ -24,6 +24,7 @@ class Sandbox:
     private: tuple = ()         # the service's own empty copy, gone when it stops (PrivateTmp=yes)
     read_only_home: bool = False
     writable: tuple | None = None  # ProtectSystem=strict: only these (None: not strict)
+    can_devices: tuple = ()     # network interfaces the unit waits for (Wants=/After= sys-subsystem-net-devices-X.device)
 
 
 def under(path: str, places) -> str:
@@ -33,14 +34,19 @@ def under(path: str, places) -> str:
 
 def read_sandbox(text: str) -> Sandbox:
     values: dict[str, list[str]] = {}
+    waits: list[str] = []
     section = ""
     for line in text.splitlines():
         line = line.strip()
         if line.startswith("[") and line.endswith("]"):
             section = line
-        elif section == "[Service]" and "=" in line and not line.startswith(("#", ";")):
+        elif "=" in line and not line.startswith(("#", ";")):
             key, _, value = line.partition("=")
-            values.setdefault(key.strip(), []).append(value.strip())
+            if section == "[Service]":
+                values.setdefault(key.strip(), []).append(value.strip())
+            elif section == "[Unit]" and key.strip() == "Wants":
+                waits += [w[len("sys-subsystem-net-devices-"):-len(".device")] for w in value.split()
+                          if w.startswith("sys-subsystem-net-devices-") and w.endswith(".device")]
 
     def last(key, default=""):
         return values.get(key, [default])[-1].lower()
@@ -59,7 +65,7 @@ def read_sandbox(text: str) -> Sandbox:
                     *[f"/run/{d}" for d in words("RuntimeDirectory")],
                     *words("ReadWritePaths"), *private, "/dev", "/proc", "/sys")
     return Sandbox(hidden=HOME_PLACES if home in (*truthy, "tmpfs") else (), private=private,
-                   read_only_home=home == "read-only", writable=writable)
+                   read_only_home=home == "read-only", writable=writable, can_devices=tuple(waits))
 
 
 def unit_sandbox(installed: Path = INSTALLED_UNIT) -> tuple[Path | None, Sandbox]:

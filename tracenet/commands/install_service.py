@@ -38,6 +38,9 @@ def add_arguments(p):
                    help="link this existing virtual environment instead of creating one with pip")
     p.add_argument("--model", default=None, help="copy this ONNX model in and pin its SHA-256 in the config")
     p.add_argument("--vcan", action="store_true", help="also install the vcan0 netdev (bench machines)")
+    p.add_argument("--can-interface", default="can0", metavar="NAME",
+                   help="the CAN interface the daemon uses (default %(default)s): the unit waits for this "
+                        "device and networkd brings it up (80-NAME.network); the [can] channel must name it too")
     p.add_argument("--force", action="store_true", help="overwrite an existing runtime.toml")
 
 
@@ -114,6 +117,9 @@ def _install(args) -> int:
     for opt in ("prefix", "config_dir"):
         if not str(getattr(args, opt)).startswith("/"):
             raise ValueError(f"--{opt.replace('_', '-')} must be an absolute path on the robot")
+    if not re.fullmatch(r"[A-Za-z0-9_.-]{1,15}", args.can_interface) or args.can_interface in (".", ".."):
+        # a Linux interface name: at most 15 bytes (IFNAMSIZ - 1), no '/' or whitespace
+        raise ValueError(f"--can-interface '{args.can_interface}': not a network interface name (1-15 of A-Z a-z 0-9 _ . -)")
     root, prefix, confdir = Path(args.root), args.prefix.rstrip("/"), args.config_dir.rstrip("/")
     written, kept_edits = [], []
     # what the last install wrote, by path and sha256: a file that differs from it was edited on
@@ -214,8 +220,13 @@ def _install(args) -> int:
     update = _stage(root, unit_path).exists()   # a running service must be restarted to see it
     service = (units / "tracenet-runtime.service").read_text()
     service = service.replace("/opt/tracenet", prefix).replace("/etc/tracenet", confdir)
+    # the unit waits for the interface's device: one that never appears holds each start for the
+    # device timeout (90 s) before it goes on without it
+    can = args.can_interface
+    service = service.replace("sys-subsystem-net-devices-can0.device", f"sys-subsystem-net-devices-{can}.device")
     put(unit_path, service, conffile=True)
-    put("/etc/systemd/network/80-can0.network", (units / "80-can0.network").read_text(), conffile=True)
+    network = (units / "80-can0.network").read_text().replace("\nName=can0\n", f"\nName={can}\n")
+    put(f"/etc/systemd/network/80-{can}.network", network, conffile=True)
     if args.vcan:
         put("/etc/systemd/network/80-vcan0.netdev", (units / "80-vcan0.netdev").read_text(), conffile=True)
         put("/etc/systemd/network/80-vcan0.network", (units / "80-vcan0.network").read_text(), conffile=True)

@@ -30,6 +30,10 @@ def _warn_unreachable(cfg) -> None:
               "debug.candump_log": cfg.debug.candump_log, "debug.frame_log": cfg.debug.frame_log}
     for line in unreachable(reads, writes, sb):
         print(f"warning: {line}, under {unit}", file=sys.stderr)
+    channel, interface = cfg.can.bus.get("channel"), cfg.can.bus.get("interface", "socketcan")
+    if sb.can_devices and interface == "socketcan" and isinstance(channel, str) and channel not in sb.can_devices:
+        print(f"warning: [can] channel = \"{channel}\", but {unit} waits for {', '.join(sb.can_devices)} (each start "
+              f"waits 90 s for it): install-service --can-interface {channel}", file=sys.stderr)
 
 
 def run(args) -> int:
