@@ -89,3 +89,36 @@ def test_pictures_are_spread_over_the_frames_scored(tmp_path):
         f.write("route: demo\n")
     evaluate(model, [root], tmp_path / "ev", every=3, pictures=5, progress=False)
     assert len(list((tmp_path / "ev").glob("familiar-*.png"))) == 4
+
+
+def test_temporal_scores_what_the_runtime_filter_passes(tmp_path):
+    """--temporal feeds the daemon's own k-of-n filter every frame in order: an isolated miss is
+    voted back, and the first k-1 frames after start are not yet trusted (the robot's own
+    warm-up), so both show in the filtered table and not in the per-frame one."""
+    from tests.model_factory import paint_frame
+
+    model = save_model(tmp_path / "m.onnx")
+    both = {"straight": (314, 150), "left": (100, 200)}
+    d = write_painted_drive(tmp_path / "d", [both] * 12)
+    with open(d / "meta.yaml", "a") as f:
+        f.write("route: demo\n")
+    cv2.imwrite(str(d / "images" / "000006.png"), paint_frame(314, 628, {"straight": (314, 150)}))
+    conf = tmp_path / "runtime.toml"
+    conf.write_text("[filter]\nk = 2\nn = 3\nreset_after_ms = 1000.0\n")
+    r = run(model, d, "--out", tmp_path / "ev", "--quiet", "--temporal", conf)
+    assert r.returncode == 0, r.stderr
+    res = json.loads((tmp_path / "ev" / "evaluation.json").read_text())["familiar"]
+    raw, filtered = res["complete"], res["complete_filtered"]
+    assert filtered["filter"]["k"] == 2 and filtered["frames"] == raw["frames"] == 12
+    # per frame: left missed on frame 6 only
+    assert raw["classes"]["left"]["recall"] == 11 / 12 and raw["classes"]["straight"]["recall"] == 1.0
+    # filtered: frame 6 voted back (2 of frames 4-6), frame 0 one vote short for both classes
+    assert filtered["classes"]["left"]["recall"] == 11 / 12 and filtered["classes"]["straight"]["recall"] == 11 / 12
+    assert "2-of-3 filter" in r.stdout
+    # --every 2 still infers every frame for the filter, and scores frames 0, 2, ... 10
+    r = run(model, d, "--out", tmp_path / "ev2", "--quiet", "--temporal", conf, "--every", "2")
+    res = json.loads((tmp_path / "ev2" / "evaluation.json").read_text())["familiar"]
+    assert res["complete_filtered"]["frames"] == res["complete"]["frames"] == 6
+    assert res["complete_filtered"]["classes"]["left"]["recall"] == 5 / 6    # frame 0; frame 6 voted back
+    assert res["complete"]["classes"]["left"]["recall"] == 5 / 6             # frame 6
+    assert res["complete_filtered"]["classes"]["straight"]["recall"] == 5 / 6

@@ -12,6 +12,7 @@ the unfamiliar one; the generalisation gap (familiar - unfamiliar) is reported b
 from __future__ import annotations
 
 import json
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +21,7 @@ from runtime.decode import decode
 from runtime.drivelog import read_drive
 from runtime.files import atomic_path, atomic_write_text
 from runtime.preprocess import resize_to
+from runtime.temporal import TemporalFilter
 from train.metrics import (CompleteAffordanceScore, StandardViewScore, complete_table_markdown,
                            demonstration_table_markdown, standard_table_markdown, switch_table_markdown,
                            truth_sets, truth_switch_distance)
@@ -118,8 +120,12 @@ def _group(drive) -> str:
 
 
 def evaluate(model_path, drive_paths, out_dir, every: int = 1, threshold: float | None = None,
-             pictures: int = 6, threads: int = 0, progress: bool = True) -> dict:
-    """Score `model_path` on drives; write tables (Markdown + JSON) and pictures to out_dir."""
+             pictures: int = 6, threads: int = 0, progress: bool = True, temporal=None) -> dict:
+    """Score `model_path` on drives; write tables (Markdown + JSON) and pictures to out_dir.
+
+    temporal: a runtime FilterConfig, to also score what the robot acts on: the daemon's k-of-n
+    filter (runtime/temporal.py) fed every frame in order, at the drive's own times, and scored
+    on the same frames as the per-frame table (so every frame is inferred, not every N-th)."""
     predictor = load_predictor(model_path, threads)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -135,17 +141,32 @@ def evaluate(model_path, drive_paths, out_dir, every: int = 1, threshold: float 
         complete = CompleteAffordanceScore(predictor.classes, predictor.stride)
         standard = StandardViewScore(predictor.classes, predictor.stride) if isinstance(predictor, TorchPredictor) else None
         shown = []
-        frames = [(d, i) for d in drives for i in range(0, len(d), every)]
+        filtered = CompleteAffordanceScore(predictor.classes, predictor.stride) if temporal is not None else None
+        # with the filter every frame is inferred (it must see what the robot sees); only every
+        # N-th is scored
+        frames = [(d, i) for d in drives for i in range(0, len(d), 1 if temporal is not None else every)]
         it = frames
         if progress:
             from tqdm import tqdm
 
             it = tqdm(frames, desc=f"evaluate {group}", ncols=90, leave=False)
         switch = {id(d): truth_switch_distance(travel_m(d), d.truth, predictor.classes) for d in drives}
+        filt, filt_drive = None, None
         for drive, i in it:
             img, row = drive.image(i), drive.truth[i]
             att, dist, _, layout = predictor(img)
             preds = decode(att, dist, layout, threshold)
+            if filtered is not None:
+                if filt_drive is not drive:   # each drive starts with an empty history
+                    filt_drive, filt = drive, TemporalFilter(predictor.classes, temporal.k, temporal.n,
+                                                             temporal.distance_alpha, temporal.reset_after_ms / 1000.0)
+                now = filt.update(preds, float(drive.frame_times[i]))
+                if i % every == 0:
+                    filtered.add(row, [replace(p, exists=now[p.direction].exists,
+                                               distance_m=now[p.direction].distance_m) for p in preds],
+                                 switch[id(drive)][i])
+                if i % every:
+                    continue
             complete.add(row, preds, switch[id(drive)][i])
             if standard is not None:
                 _standard_view(predictor, img, row, standard, threshold)
@@ -154,6 +175,8 @@ def evaluate(model_path, drive_paths, out_dir, every: int = 1, threshold: float 
                 shown.append((drive, i, img, row, preds, att))
         t = complete.table()
         results[group] = {"complete": t, "drives": [str(d.root) for d in drives]}
+        if filtered is not None:
+            results[group]["complete_filtered"] = {**filtered.table(), "filter": asdict(temporal)}
         if standard is not None and standard.n:
             results[group]["standard_view"] = standard.table()
         _pictures(out, group, shown, predictor.classes)
@@ -181,6 +204,10 @@ def render_markdown(results: dict) -> str:
             parts.append(demonstration_table_markdown(r["complete"], f"Demonstrated vs inferred classes, {group}"))
         if "by_truth_switch" in r["complete"]:
             parts.append(switch_table_markdown(r["complete"], f"Errors by distance to where the truth switches, {group}"))
+        if "complete_filtered" in r:
+            f = r["complete_filtered"]["filter"]
+            parts.append(complete_table_markdown(r["complete_filtered"], f"Complete affordances after the "
+                                                 f"runtime's {f['k']}-of-{f['n']} filter, {group}"))
         if "standard_view" in r:
             parts.append(standard_table_markdown(r["standard_view"], f"Standard views, {group}"))
     if "generalisation_gap" in results:
