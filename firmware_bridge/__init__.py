@@ -32,7 +32,8 @@ Receiving (firmware_bridge.receiver; never raises on garbage):
     rx.check_timeouts() -> names that just timed out;  rx.latest(name) -> last accepted value
     rx.is_fresh(name), rx.age_s(name), rx.counts (kind -> n), rx.accepted, rx.rejected, rx.summary() -> dict
     kinds: ok, counter_skipped (both accepted); error_frame, remote_frame, unknown_id,
-    bad_length, bad_crc, bad_counter, out_of_range, counter_repeated, counter_out_of_order, malformed
+    bad_length, bad_crc, bad_counter, out_of_range, counter_repeated, counter_out_of_order,
+    counter_sync, malformed
 
 Buses (firmware_bridge.bus, firmware_bridge.remote):
     open_bus(**kwargs)   # can.Bus(...) honouring python-can config files and CAN_INTERFACE/CAN_CHANNEL;

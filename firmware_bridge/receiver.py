@@ -13,13 +13,17 @@ firmware_bridge/c/tracenet_rx.c, applies the same order so both reject the same 
   out_of_range                 a signal's raw value outside its DBC [min|max]
   counter_repeated             same counter as the last accepted frame: rejected
   counter_out_of_order         counter step beyond max_delta_counter: rejected, and the
-                               receiver resynchronises on it (the next consecutive frame passes)
+                               receiver resynchronises on it
+  counter_sync                 the frame after an out-of-order one: rejected, resynchronising
+                               again (profile 1's SyncCounter of 1), so that a sender stuck on
+                               two frames in turn never passes; the one after it passes
   counter_skipped              step 2..max_delta_counter: frames were lost; ACCEPTED
   ok                           ACCEPTED
   malformed                    not a can.Message at all (data None, ...): never from a real bus
 
 The first frame is accepted with any counter; the first frame after a timeout with any counter
-but the last accepted one (a verbatim repeat stays counter_repeated).
+but the last one and those of the last two accepted frames (a verbatim repeat, or two frames
+repeated in turn, stay counter_repeated).
 A message times out when no frame was accepted for its RxTimeoutMs (counted once per outage
 as "timeout" in ``counts`` and per message in ``timeouts``). ``feed`` never raises on
 anything a bus can deliver.
@@ -38,7 +42,7 @@ from .protocol import database, specs
 
 ACCEPTED = ("ok", "counter_skipped")
 REJECTED = ("error_frame", "remote_frame", "fd_frame", "unknown_id", "bad_length", "bad_crc", "bad_counter",
-            "out_of_range", "counter_repeated", "counter_out_of_order", "malformed")
+            "out_of_range", "counter_repeated", "counter_out_of_order", "counter_sync", "malformed")
 KINDS = ACCEPTED + REJECTED
 
 
@@ -62,7 +66,9 @@ class _Track:
     ranges: tuple            # (signal name, raw min, raw max) that can actually fail
     scales: tuple            # (signal name, scale, offset)
     last_counter: int | None = None
+    ok_counters: tuple = ()   # the counters of the last two accepted frames
     last_ok_ms: int | None = None
+    sync_pending: bool = False   # after counter_out_of_order: the next in-step frame only resynchronises
     timed_out: bool = False
     latest: object = None
     counts: Counter = field(default_factory=Counter)
@@ -165,14 +171,19 @@ class Receiver:
             self._mark_timeout(t)  # an outage that check_timeouts() did not see: count it once
         if t.last_counter is not None:
             delta = e2e.counter_delta(counter, t.last_counter)
-            if delta == 0:
-                # Even after an outage: a frame repeated verbatim (stuck node, cyclic "last value")
-                # must never pass as new, or it refreshes the fail-safe every RxTimeoutMs.
+            if delta == 0 or (outage and counter in t.ok_counters):
+                # Even after an outage: a frame repeated verbatim (stuck node, cyclic "last value"),
+                # or one of two repeated in turn, must never pass as new, or it refreshes the
+                # fail-safe every RxTimeoutMs.
                 return RxResult("counter_repeated", name)
             if not outage:  # after an outage any other counter starts the sequence over
                 if delta > t.spec.max_delta_counter:
-                    t.last_counter = counter  # resynchronise: the next consecutive frame passes
+                    t.last_counter = counter  # resynchronise on it ...
+                    t.sync_pending = True
                     return RxResult("counter_out_of_order", name)
+                if t.sync_pending:  # ... and trust the sequence one frame later
+                    t.last_counter, t.sync_pending = counter, False
+                    return RxResult("counter_sync", name)
                 if delta > 1:
                     kind = "counter_skipped"
 
@@ -180,7 +191,9 @@ class Receiver:
         values["Counter"] = counter
         value = FROM_SIGNALS[name](values)
         t.last_counter = counter
+        t.ok_counters = (*t.ok_counters[-1:], counter)
         t.last_ok_ms = now_ms
+        t.sync_pending = False
         t.timed_out = False
         t.latest = value
         return RxResult(kind, name, value)

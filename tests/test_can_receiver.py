@@ -67,11 +67,13 @@ def test_counter_repeated_skipped_and_out_of_order():
     assert rx.feed_at_ms(tc(5), 1080).kind == "ok"
     assert rx.feed_at_ms(tc(7), 1120).kind == "counter_skipped"  # one frame lost: accepted
     assert rx.feed_at_ms(tc(6), 1160).kind == "counter_out_of_order"  # replayed older frame
-    assert rx.feed_at_ms(tc(8), 1200).kind == "counter_skipped"   # resynchronised on 6, 8 is 2 ahead
-    assert rx.feed_at_ms(tc(14), 1240).kind == "counter_out_of_order"  # 6 ahead > max delta 5
-    assert rx.feed_at_ms(tc(0), 1280).kind == "ok"             # resynchronised: 14 -> 0 wraps
+    assert rx.feed_at_ms(tc(8), 1200).kind == "counter_sync"      # resynchronised on 6: 8 only syncs
+    assert rx.feed_at_ms(tc(9), 1240).kind == "ok"
+    assert rx.feed_at_ms(tc(0), 1280).kind == "counter_out_of_order"  # 6 ahead > max delta 5
+    assert rx.feed_at_ms(tc(1), 1320).kind == "counter_sync"
+    assert rx.feed_at_ms(tc(2), 1360).kind == "ok"             # 14 -> 0 wrapped on the way
     assert rx.counts["counter_repeated"] == 1 and rx.counts["counter_out_of_order"] == 2
-    assert rx.latest("TurnCommand").counter == 0
+    assert rx.counts["counter_sync"] == 2 and rx.latest("TurnCommand").counter == 2
     assert set(ACCEPTED) == {"ok", "counter_skipped"}
 
 
@@ -197,23 +199,31 @@ def test_one_or_two_flipped_bits_are_always_caught(counter, bits, which):
 def test_replayed_and_repeated_frames_are_rejected(ops):
     """Genuine frames with up to 4 lost in between are accepted; a copy of an accepted frame
     0..9 counter steps old is rejected (10..14 steps old wraps round the 4-bit counter and looks
-    new: the limit of profile 1). After a replay the receiver needs at most one genuine frame
-    to get back in step."""
+    new: the limit of profile 1). After a replay the receiver needs at most two genuine frames
+    to get back in step (one out of order when the replay put it far behind, one to sync).
+    When those rejections add up to an outage, a genuine frame whose counter is one of the last
+    two accepted ones is taken for a repeat (a 4-bit counter cannot tell them apart)."""
     rx = Receiver(["TurnCommand"])
-    history, counter, t, resyncing, last_op = {}, -1, 0, False, None
+    history, counter, t, resyncing, last_op = {}, -1, 0, 0, None
+    accepted, t_ok = [], 0
     for op, arg in ops:
         if op == "send":
             counter = (counter + 1 + arg) % 15
             t += 30 * (arg + 1)  # 30 ms per frame slot: 4 lost frames stay inside the 200 ms timeout
             msg = tc(counter, distance=float(counter))
             r = rx.feed_at_ms(msg, t)
-            if resyncing and r.kind == "counter_out_of_order":
-                resyncing = False
+            if resyncing and r.kind in ("counter_out_of_order", "counter_sync"):
+                resyncing -= 1
+                if r.kind == "counter_sync":
+                    resyncing = 0
+                continue
+            if t - t_ok >= 200 and counter in accepted[-2:] and r.kind == "counter_repeated":
                 continue
             assert r.ok, (r.kind, counter, arg)
+            accepted, t_ok = accepted + [counter], t
             history = {c: m for c, m in history.items() if (counter - c) % 15 <= 9}
             history[counter] = msg
-            resyncing = False
+            resyncing = 0
         elif last_op == "send" and counter >= 0:
             old = (counter - arg) % 15
             if old not in history:
@@ -221,7 +231,7 @@ def test_replayed_and_repeated_frames_are_rejected(ops):
             t += 1
             r = rx.feed_at_ms(history[old], t)
             assert r.kind == ("counter_repeated" if arg == 0 else "counter_out_of_order")
-            resyncing = arg != 0
+            resyncing = 2 if arg != 0 else resyncing
         last_op = op
     assert rx.counts["malformed"] == 0
 

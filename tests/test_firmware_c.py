@@ -232,7 +232,8 @@ def test_c_rejects_the_same_frames_as_python(harness):
     verdicts = {line.split()[0] for line in py_out}
     # The stream really exercised every verdict and every stop reason.
     assert verdicts >= {"ok", "counter_skipped", "error_frame", "remote_frame", "unknown_id", "bad_length",
-                        "bad_crc", "bad_counter", "out_of_range", "counter_repeated", "counter_out_of_order", "-"}
+                        "bad_crc", "bad_counter", "out_of_range", "counter_repeated", "counter_out_of_order",
+                        "counter_sync", "-"}
     reasons = {line.split()[2] for line in py_out}
     assert reasons == {"command", "heartbeat_fault", "no_command", "command_timeout", "commanded_stop"}
 
@@ -281,6 +282,35 @@ def test_a_frame_repeated_verbatim_after_a_timeout_is_still_a_repeat(harness):
              _line(640, frames.turn_command("left", 5, 0.9, 3, True, 9))]  # another counter starts over
     expected = ["ok 1 command", "- 3 command_timeout", "counter_repeated 3 command_timeout",
                 "- 3 command_timeout", "counter_repeated 3 command_timeout", "ok 1 command"]
+    assert harness("rx", lines) == expected
+    assert python_rx(lines) == expected
+
+
+def test_a_sender_stuck_on_two_frames_in_turn_is_stopped(harness):
+    # Two TX buffers in ping-pong that are no longer refilled: A B A B ... Each B was one step
+    # after A (ok) and each A out of order (resynchronising on it), so every other frame passed
+    # and fed the fail-safe for ever; with the sync frame none passes after the first loop.
+    a = frames.turn_command("left", 5, 0.9, 3, True, 3)
+    b = frames.turn_command("left", 5, 0.9, 3, True, 4)
+    lines = [_line(40 * i, a if i % 2 == 0 else b) for i in range(12)]
+    lines.append(_line(480, frames.turn_command("right", 5, 0.9, 5, True, 0)))   # a sender that restarted
+    expected_restart = "ok 2 command"
+    # ... and after the outage that starves the fail-safe, neither passes as a sender that
+    # started over: both are among the last two counters
+    expected = (["ok 1 command", "ok 1 command"] + ["counter_out_of_order 1 command", "counter_sync 1 command"] * 2
+                + ["counter_repeated 3 command_timeout"] * 6)
+    expected.append(expected_restart)
+    assert harness("rx", lines) == expected
+    assert python_rx(lines) == expected
+
+
+def test_a_frame_stamped_before_the_last_accepted_one_is_no_outage(harness):
+    # Two receive FIFOs drained in priority order, or an interrupt's stamp against the loop's
+    # clock: a frame 10 counter steps old stamped 1 ms earlier. C took the wrapped elapsed time
+    # for an outage, skipped the counter check and drove the old command; Python rejected it.
+    lines = [_line(1000, frames.turn_command("left", 5, 0.9, 3, True, 0)),
+             _line(999, frames.turn_command("right", 5, 0.9, 5, True, 10))]
+    expected = ["ok 1 command", "counter_out_of_order 1 command"]
     assert harness("rx", lines) == expected
     assert python_rx(lines) == expected
 

@@ -52,8 +52,12 @@ void tracenet_e2e_state_init(tracenet_e2e_state_t *state)
 {
     state->have_counter = false;
     state->last_counter = 0u;
+    state->have_prev_ok = false;
+    state->prev_ok_counter = 0u;
+    state->last_ok_counter = 0u;
     state->have_ok = false;
     state->last_ok_ms = 0u;
+    state->sync_pending = false;
 }
 
 tracenet_rx_status_t tracenet_e2e_check_sequence(tracenet_e2e_state_t *state, uint8_t counter,
@@ -63,26 +67,45 @@ tracenet_rx_status_t tracenet_e2e_check_sequence(tracenet_e2e_state_t *state, ui
     tracenet_rx_status_t status = TRACENET_RX_OK;
     /* After an outage any counter starts over, except the last accepted one: a frame repeated
        verbatim must never pass as new (it would refresh the fail-safe every timeout_ms). */
-    bool outage = state->have_ok && (uint32_t)(now_ms - state->last_ok_ms) >= timeout_ms;
+    uint32_t elapsed = (uint32_t)(now_ms - state->last_ok_ms);
+    /* A frame stamped before the last accepted one (an interrupt's stamp against the loop's
+       clock, two FIFOs drained in priority order) wraps elapsed to >= 2^31: no outage, as the
+       fail-safe reads it, or a stale frame would skip the counter check. */
+    bool outage = state->have_ok && elapsed >= timeout_ms && elapsed < 0x80000000u;
 
     if (state->have_counter) {
         uint8_t delta = (uint8_t)((counter + (TRACENET_E2E_COUNTER_MAX + 1u) - state->last_counter)
                                   % (TRACENET_E2E_COUNTER_MAX + 1u));
-        if (delta == 0u) {
+        if (delta == 0u || (outage && (counter == state->last_ok_counter
+                                       || (state->have_prev_ok && counter == state->prev_ok_counter)))) {
             return TRACENET_RX_COUNTER_REPEATED;
         }
         if (!outage) {
             if (delta > max_delta_counter) {
                 state->last_counter = counter; /* resynchronise on it */
+                state->sync_pending = true;
                 return TRACENET_RX_COUNTER_OUT_OF_ORDER;
+            }
+            if (state->sync_pending) {
+                /* in step with the frame that was out of order: one more frame before trusting
+                   the sequence, so a sender stuck on two frames in turn never passes */
+                state->last_counter = counter;
+                state->sync_pending = false;
+                return TRACENET_RX_COUNTER_SYNC;
             }
             if (delta > 1u) {
                 status = TRACENET_RX_COUNTER_SKIPPED;
             }
         }
     }
+    state->sync_pending = false;
     state->have_counter = true;
     state->last_counter = counter;
+    if (state->have_ok) {
+        state->have_prev_ok = true;
+        state->prev_ok_counter = state->last_ok_counter;
+    }
+    state->last_ok_counter = counter;
     state->have_ok = true;
     state->last_ok_ms = now_ms;
     return status;
@@ -97,7 +120,8 @@ const char *tracenet_rx_status_name(tracenet_rx_status_t status)
 {
     static const char *const names[TRACENET_RX_STATUS_COUNT] = {
         "ok", "counter_skipped", "error_frame", "remote_frame", "unknown_id", "bad_length",
-        "bad_crc", "bad_counter", "out_of_range", "counter_repeated", "counter_out_of_order"
+        "bad_crc", "bad_counter", "out_of_range", "counter_repeated", "counter_out_of_order",
+        "counter_sync"
     };
     return ((unsigned)status < (unsigned)TRACENET_RX_STATUS_COUNT) ? names[status] : "invalid";
 }

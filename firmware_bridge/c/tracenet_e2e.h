@@ -28,6 +28,7 @@ typedef enum {
     TRACENET_RX_OUT_OF_RANGE,
     TRACENET_RX_COUNTER_REPEATED,
     TRACENET_RX_COUNTER_OUT_OF_ORDER,
+    TRACENET_RX_COUNTER_SYNC,
     TRACENET_RX_STATUS_COUNT
 } tracenet_rx_status_t;
 
@@ -35,8 +36,12 @@ typedef enum {
 typedef struct {
     bool have_counter;     /* false: the next frame is accepted with any counter */
     uint8_t last_counter;
+    bool have_prev_ok;     /* prev_ok_counter: the accepted frame's counter before the last one */
+    uint8_t prev_ok_counter;
+    uint8_t last_ok_counter;
     bool have_ok;
     uint32_t last_ok_ms;   /* when the last frame was accepted */
+    bool sync_pending;     /* after COUNTER_OUT_OF_ORDER: the next in-step frame only resynchronises */
 } tracenet_e2e_state_t;
 
 /* AUTOSAR Crc_CalculateCRC8: init 0xFF, final XOR 0xFF; check value of "123456789" is 0x4B. */
@@ -53,8 +58,12 @@ void tracenet_e2e_state_init(tracenet_e2e_state_t *state);
 /*
  * Counter sequence check of a frame whose CRC and contents already passed. Accepted
  * frames (OK, COUNTER_SKIPPED) update the state; COUNTER_OUT_OF_ORDER resynchronises on
- * the received counter; COUNTER_REPEATED changes nothing. After timeout_ms without an
- * accepted frame any counter but the last accepted one is accepted again.
+ * the received counter, and the frame after it is COUNTER_SYNC (rejected, resynchronising
+ * again; profile 1's SyncCounter of 1), so two frames repeated in turn never pass;
+ * COUNTER_REPEATED changes nothing. After timeout_ms without an accepted frame any counter
+ * but the last one and those of the last two accepted frames is accepted again (so neither a
+ * frame repeated verbatim nor two in turn pass after the outage they cause); a frame stamped before the
+ * last accepted one (elapsed >= 2^31 ms) is no outage.
  */
 tracenet_rx_status_t tracenet_e2e_check_sequence(tracenet_e2e_state_t *state, uint8_t counter,
                                                  uint32_t now_ms, uint32_t timeout_ms,
