@@ -202,6 +202,7 @@ class CanLink:
                 self.last_error = f"receive: {type(e).__name__}: {e}"
                 self._stop.wait(0.05)
                 continue
+            self.rx.check_timeouts()   # a navigator gone silent is an outage in the stats too
             if msg is None:
                 continue
             self.counts["received"] += 1
@@ -216,11 +217,13 @@ class CanLink:
                 self._intent = (direction, self.clock())
 
     def intent(self, now: float) -> str:
-        """The navigator's wanted direction, or the configured default when none is fresh."""
+        """The navigator's wanted direction, or the configured default when none is fresh; a
+        "stop" that goes stale stays a stop (a navigator that asked to stop and then fell
+        silent, or whose frames stopped passing the checks, must not be read as "drive on")."""
         it = self._intent
         # stale at the timeout, as the receiver's messages are (Receiver.is_fresh)
         if it is None or (now - it[1]) * 1000.0 >= self.cfg.intent_timeout_ms:
-            return self.cfg.default_intent
+            return "stop" if it is not None and it[0] == "stop" else self.cfg.default_intent
         return it[0]
 
     def _record(self, msg, rx: bool):

@@ -77,6 +77,25 @@ def test_the_navigators_intent_goes_stale_at_its_timeout_like_the_receivers_mess
         timeout_s = cfg.intent_timeout_ms / 1000.0
         assert link.intent(10.0 + timeout_s * 0.999) == "left"
         assert link.intent(10.0 + timeout_s) == cfg.default_intent  # Receiver.is_fresh: fresh while < timeout
+        # a stop that goes stale stays a stop (it became the default "straight": fail-open)
+        link._intent = ("stop", 20.0)
+        assert link.intent(20.0 + timeout_s * 10) == "stop" and cfg.default_intent != "stop"
+    finally:
+        link.close()
+
+
+def test_a_navigator_gone_silent_is_counted_as_a_timeout():
+    """The receive thread checks the timeouts, so the stats show an intent outage while it
+    lasts (before, only a frame arriving after it counted one)."""
+    ch = channel_name()
+    cfg = parse_config({"can": {"interface": "virtual", "channel": ch}}).can
+    link = canlink.CanLink(cfg, log=lambda m: None)
+    try:
+        link.send_heartbeat("running", [], 25.0)   # opens the bus: the receive thread runs
+        deadline = time.monotonic() + 3.0
+        while link.rx.summary()["timeouts"].get("NavigatorIntent", 0) == 0 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert link.rx.summary()["timeouts"].get("NavigatorIntent") == 1
     finally:
         link.close()
 
