@@ -45,6 +45,7 @@ class DriveController:
         self.decisions: Counter = Counter()   # "drive/reason" -> ticks
         self.changes = 0
         self.bus_errors = 0
+        self.log_errors = 0  # candump recorder or JSON log writes that failed (decisions go on)
         self._next_intent = None
         self._t0 = None
 
@@ -58,7 +59,10 @@ class DriveController:
     def handle(self, msg: can.Message, now: float | None = None) -> RxResult:
         now = self.clock() if now is None else now
         if self.recorder is not None:
-            self.recorder.on_message_received(msg)
+            try:
+                self.recorder.on_message_received(msg)
+            except Exception:  # noqa: BLE001 - a full disk must not stop the decisions
+                self.log_errors += 1
         result = self.receiver.feed(msg, now)
         if result.ok:
             if isinstance(result.value, TurnCommand):
@@ -132,11 +136,15 @@ class DriveController:
             "by_message": rx["by_message"],
             "sent": dict(self.tx.counts),
             "bus_errors": self.bus_errors,
+            "log_errors": self.log_errors,
         }
 
     def _event(self, now: float, event: str, say: str | None = None, **fields):
         t = now - (self._t0 if self._t0 is not None else now)
         if self.log is not None:
-            self.log.write(json.dumps({"t": round(t, 4), "event": event, **fields}) + "\n")
+            try:
+                self.log.write(json.dumps({"t": round(t, 4), "event": event, **fields}) + "\n")
+            except (OSError, ValueError):  # a full disk, a closed file: count it, go on deciding
+                self.log_errors += 1
         if self.echo is not None and say is not None:
             self.echo(f"{t:8.3f}s  {say}")

@@ -59,6 +59,26 @@ def test_follows_valid_commands_and_stops_200_ms_after_the_last(buses):
     assert ctl.tick().drive == "right"  # a fresh valid command resumes
 
 
+def test_a_failing_recorder_or_log_does_not_stop_the_decisions(buses):
+    """A full disk under the candump recorder or the JSON log raised out of handle() / tick()
+    and ended controller-sim's loop: it now counts the failure and goes on deciding."""
+    class Full:
+        def on_message_received(self, msg):
+            raise OSError(28, "No space left on device")
+
+        def write(self, text):
+            raise OSError(28, "No space left on device")
+
+    _, bus = buses
+    clock = Clock()
+    ctl = DriveController(bus, clock=clock, log=Full(), recorder=Full())
+    clock.t += 0.04
+    assert ctl.handle(frames.turn_command("left", 4.0, 0.9, 3, True, 0)).kind == "ok"
+    assert ctl.handle(frames.turn_command("left", 4.0, 0.9, 3, True, 0)).kind == "counter_repeated"
+    assert ctl.tick().drive == "left"
+    assert ctl.log_errors >= 3 and ctl.summary()["log_errors"] == ctl.log_errors
+
+
 def test_invalid_commands_do_not_keep_it_driving(buses):
     _, bus = buses
     clock = Clock()

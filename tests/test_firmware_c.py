@@ -94,6 +94,19 @@ def test_c_packs_the_same_bytes_as_python(harness):
     assert not mismatches, f"{len(mismatches)} of {len(cases)} differ, e.g. {mismatches[:3]}"
 
 
+def test_c_refuses_to_send_counter_15_as_python_does(harness):
+    # Firmware counting with a plain 4-bit wrap sent 15 every 16th frame (masked, not refused):
+    # receivers reject it as bad_counter. protect() refuses it now, as e2e.protect raises.
+    import pytest
+
+    from firmware_bridge import e2e
+
+    assert harness("pack", ["NavigatorIntent 1 15", "NavigatorIntent 1 14"]) == [
+        "refused", frames.navigator_intent("left", 14).data.hex()]
+    with pytest.raises(ValueError):
+        e2e.protect(0x130, bytearray(8), 15)
+
+
 def test_without_use_round_c_and_python_disagree(tmp_path):
     """Why --use-round: cantools' default C truncates where its Python rounds."""
     from cantools.database.can.c_source import generate

@@ -39,13 +39,14 @@ uint8_t tracenet_e2e_crc(uint16_t data_id, const uint8_t *data, size_t len)
     return crc;
 }
 
-void tracenet_e2e_protect(uint16_t data_id, uint8_t *data, size_t len, uint8_t counter)
+bool tracenet_e2e_protect(uint16_t data_id, uint8_t *data, size_t len, uint8_t counter)
 {
-    if (len < 2u) {
-        return;
+    if (len < 2u || counter > TRACENET_E2E_COUNTER_MAX) {
+        return false;
     }
-    data[1] = (uint8_t)((data[1] & 0xF0u) | (counter & 0x0Fu));
+    data[1] = (uint8_t)((data[1] & 0xF0u) | counter);
     data[0] = tracenet_e2e_crc(data_id, data, len);
+    return true;
 }
 
 void tracenet_e2e_state_init(tracenet_e2e_state_t *state)

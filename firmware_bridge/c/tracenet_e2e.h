@@ -50,8 +50,11 @@ uint8_t tracenet_crc8_sae_j1850(const uint8_t *data, size_t len);
 /* Profile 1 (DATAID_BOTH) CRC of a frame: data ID, then data[1..len); data[0] is the CRC. */
 uint8_t tracenet_e2e_crc(uint16_t data_id, const uint8_t *data, size_t len);
 
-/* Write the counter into data[1] (low nibble) and then the CRC into data[0]. */
-void tracenet_e2e_protect(uint16_t data_id, uint8_t *data, size_t len, uint8_t counter);
+/* Write the counter into data[1] (low nibble) and then the CRC into data[0]; false, and data
+   untouched, for a counter above TRACENET_E2E_COUNTER_MAX (15 is never sent: receivers reject
+   it as bad_counter) or a frame shorter than 2 bytes. Count 0..14 and round again:
+   (c + 1) % 15, not a 4-bit wrap. */
+bool tracenet_e2e_protect(uint16_t data_id, uint8_t *data, size_t len, uint8_t counter);
 
 void tracenet_e2e_state_init(tracenet_e2e_state_t *state);
 

@@ -69,10 +69,12 @@ def run(args) -> int:
                    config_context=args.can_context)
     recorder = log = None
     stop = threading.Event()
-    previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())
     log_tmp = f"{args.log}.partial" if args.log else None
     finished = False
+    previous = None
     try:
+        # inside the try: off the main thread signal.signal raises, and the bus must still be shut
+        previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())
         recorder = can.Logger(f"{args.candump}.partial.log") if args.candump else None
         log = open(log_tmp, "w") if log_tmp else None
         ctl = DriveController(bus, intent=args.intent, log=log, echo=None if args.quiet else print, recorder=recorder)
@@ -84,7 +86,8 @@ def run(args) -> int:
             summary = ctl.summary()
         finished = True
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
         bus.shutdown()
         # a run that failed keeps its outputs under .partial: complete-looking names would hide
         # that the log stops where the error struck

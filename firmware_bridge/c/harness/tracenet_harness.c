@@ -135,7 +135,10 @@ static int pack_line(char *line)
     } else {
         return -1;
     }
-    tracenet_e2e_protect(data_id, data, sizeof(data), (uint8_t)counter);
+    if (counter > 255u || !tracenet_e2e_protect(data_id, data, sizeof(data), (uint8_t)counter)) {
+        printf("refused\n");
+        return 0;
+    }
     print_hex(data, sizeof(data));
     return 0;
 }
