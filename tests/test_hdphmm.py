@@ -79,6 +79,24 @@ def test_backward_sampling_draws_the_exact_posterior():
     assert tv < 0.02, f"total variation {tv:.3f} between FFBS draws and the exact posterior"
 
 
+def test_backward_sampling_follows_the_transitions_forward_not_backward():
+    """A cyclic, strongly one-way chain (0 -> 1 -> 2 -> 0): a sampler that read A[k, :] for
+    A[:, k] is 0.88 away in total variation here (0.01 in the test above, under its bound)."""
+    A = np.array([[0.1, 0.8, 0.1], [0.1, 0.1, 0.8], [0.8, 0.1, 0.1]])
+    pi0, mu, var = np.array([0.5, 0.3, 0.2]), np.array([-1.0, 0.0, 1.0]), np.ones(3)
+    y = np.array([-0.5, 0.3, 0.8, -0.2, 0.1])
+    starts = np.array([True, False, False, False, False])
+    _, post = brute_force(y, starts, A, pi0, mu, var)
+    alpha, _ = H.forward(H.gaussian_loglik(y, mu, var), A, pi0, starts)
+    rng = np.random.default_rng(0)
+    n, counts = 20000, {}
+    for _ in range(n):
+        z = tuple(H.backward_sample(alpha, A, starts, rng))
+        counts[z] = counts.get(z, 0) + 1
+    tv = 0.5 * sum(abs(counts.get(z, 0) / n - p) for z, p in post.items())
+    assert tv < 0.04, f"total variation {tv:.3f} between FFBS draws and the exact posterior"
+
+
 def test_viterbi_is_the_most_probable_sequence():
     rng = np.random.default_rng(5)
     for _ in range(5):
@@ -133,12 +151,15 @@ def test_more_stickiness_gives_fewer_longer_segments():
 
 
 def test_used_states_do_not_grow_with_the_truncation():
+    """Over seeds, not at one: about one seed in eight keeps a fourth state at L = 40 (a review
+    found the single-seed version passing or failing with any change to the random stream)."""
     y, _ = generate((-1.0, 0.0, 1.0), 0.3, 2000, np.random.default_rng(31))
     prior = H.NIX2Prior.from_data(y, 0.02)
     for L in (5, 40):
-        res = H.fit([y], H.HMMConfig(L=L, sweeps=100, burn_in=60), prior, seed=4)
-        assert len(res.used_states()) == 3, L
-        assert res.n_sampled_states <= 5, (L, res.n_sampled_states)  # before merging duplicates
+        fits = [H.fit([y], H.HMMConfig(L=L, sweeps=100, burn_in=60), prior, seed=seed) for seed in range(4)]
+        used = [len(r.used_states()) for r in fits]
+        assert used.count(3) >= 3 and max(used) <= 4, (L, used)
+        assert max(r.n_sampled_states for r in fits) <= 5, L  # before merging duplicates
 
 
 def test_duplicate_states_are_merged_and_distinct_ones_kept():
@@ -184,3 +205,110 @@ def test_tiny_and_constant_sequences():
     assert [len(z) for z in res.z] == [1, 2]
     res = H.fit([np.zeros(50)], H.HMMConfig(L=4, sweeps=10, burn_in=5))
     assert len(res.used_states()) == 1
+
+
+# --- the hierarchical step against exact posteriors (a review's mutants pass the tests above) --
+gammaln = np.vectorize(__import__("math").lgamma, otypes=[float])
+
+
+def _exact_beta0_mean(n, n0, alpha, gamma, kappa):
+    """E[beta_0 | z] for L = 2 by quadrature of p(beta | z), the rows and pi0 integrated out:
+    prod_j Gamma(a b_k + k d_jk + n_jk) / Gamma(a b_k + k d_jk), times pi0's restaurant."""
+    b = np.linspace(1e-6, 1 - 1e-6, 100001)
+    beta = np.stack([b, 1 - b], 1)
+    lp = (gamma / 2 - 1) * (np.log(b) + np.log(1 - b))
+    for j in range(2):
+        for k in range(2):
+            c = alpha * beta[:, k] + kappa * (j == k)
+            lp += gammaln(c + n[j, k]) - gammaln(c)
+    for k in range(2):
+        lp += gammaln(alpha * beta[:, k] + n0[k]) - gammaln(alpha * beta[:, k])
+    w = np.exp(lp - lp.max())
+    return float((w * b).sum() / w.sum())
+
+
+@pytest.mark.parametrize("n0", [(40, 0), (0, 0)])
+def test_beta_given_the_states_is_the_exact_posterior(n0):
+    """The table counts, the sticky override and beta's draw, iterated with z fixed, must have
+    p(beta | z) as their law. With many sequences (n0 = 40 first states) the first states'
+    tables count too (without them: 0.58 against the exact 0.79); without first states the
+    override decides (flipped: 0.76, left out: 0.78, against 0.58)."""
+    n, n0 = np.array([[30, 4], [3, 2]]), np.array(n0)
+    alpha, gamma, kappa = 1.0, 1.0, 5.0
+    rng = np.random.default_rng(0)
+    beta, draws = np.full(2, 0.5), []
+    for _ in range(30000):
+        beta = H.sample_beta(n, n0, alpha, kappa, gamma, beta, rng)[0]
+        draws.append(beta[0])
+    assert np.mean(draws[1000:]) == pytest.approx(_exact_beta0_mean(n, n0, alpha, gamma, kappa), abs=0.01)
+
+
+def test_gamma_given_the_tables_is_the_exact_posterior():
+    """The weak-limit gamma | tables (beta ~ Dir(gamma/L)), not the infinite-L formula, which
+    targets 1.08 where the exact mean is 1.55."""
+    L = 10
+    col = np.array([20, 5, 2, 0, 0, 0, 0, 0, 0, 0])
+    mbar = np.diag(col)            # only its column sums matter to gamma
+    n = np.zeros((L, L), dtype=int)
+    cfg = H.HMMConfig(L=L)
+    g0, h0 = cfg.gamma_prior
+    grid = np.linspace(1e-4, 40, 100001)
+    lp = ((g0 - 1) * np.log(grid) - h0 * grid + gammaln(grid) - gammaln(grid + col.sum())
+          + (gammaln(grid[:, None] / L + col) - gammaln(grid[:, None] / L)).sum(axis=1))
+    w = np.exp(lp - lp.max())
+    exact = float((w * grid).sum() / w.sum())
+    rng = np.random.default_rng(1)
+    gamma, draws = 1.0, []
+    for _ in range(20000):
+        gamma = H._resample_concentrations(n, n, mbar, np.zeros(L, int), 1.0, 1.0, gamma, cfg, rng)[2]
+        draws.append(gamma)
+    assert np.mean(draws[500:]) == pytest.approx(exact, rel=0.04), exact
+
+
+def _prior_used_states(n_seq, length, L, alpha, gamma, kappa, draws, rng):
+    """Mean number of distinct states in n_seq sequences drawn from the weak-limit prior."""
+    used = []
+    for _ in range(draws):
+        beta = rng.dirichlet(np.full(L, gamma / L))
+        cA = np.cumsum([rng.dirichlet(alpha * beta + kappa * np.eye(L)[j] + 1e-12) for j in range(L)], axis=1)
+        c0 = np.cumsum(rng.dirichlet(alpha * beta + 1e-12))
+        k = np.minimum((c0[None, :] < rng.random((n_seq, 1)) * c0[-1]).sum(axis=1), L - 1)   # (n_seq,) first states
+        seen = [k]
+        for _ in range(length - 1):   # every sequence one step on at once
+            row = cA[k]
+            k = np.minimum((row < rng.random((n_seq, 1)) * row[:, -1:]).sum(axis=1), L - 1)
+            seen.append(k)
+        used.append(len(np.unique(np.concatenate(seen))))
+    return float(np.mean(used))
+
+
+def test_the_sampler_without_data_draws_the_prior(monkeypatch):
+    """Geweke's check: with every observation uninformative (log-likelihood 0) the chain's law is
+    the prior, so its mean number of used states must be the prior's. 30 short sequences make
+    the first states matter (3.5 used states when their tables were left out of beta, 2.6 in
+    the prior)."""
+    monkeypatch.setattr(H, "gaussian_loglik", lambda y, mu, var: np.zeros((len(y), len(mu))))
+    L, alpha, gamma, kappa = 10, 1.0, 1.0, 2.0
+    rng = np.random.default_rng(5)
+    seqs = [rng.normal(size=5) for _ in range(30)]
+    used = []
+    H.fit(seqs, H.HMMConfig(L=L, alpha=alpha, gamma=gamma, kappa=kappa, sweeps=4000, burn_in=1, merge=False),
+          seed=0, progress=lambda sweep, total, ll, n_used: used.append(n_used))
+    prior = _prior_used_states(30, 5, L, alpha, gamma, kappa, 3000, np.random.default_rng(6))
+    assert np.mean(used[200:]) == pytest.approx(prior, abs=0.3), prior
+
+
+def test_the_concentrations_without_data_draw_their_priors(monkeypatch):
+    """Geweke again, with the concentrations resampled under lopsided priors: each chain mean
+    must be its prior's mean (a review's mutants: the rho update's Beta parameters swapped, the
+    (alpha+kappa) update without its -sum(s) term, tables that ignore kappa)."""
+    monkeypatch.setattr(H, "gaussian_loglik", lambda y, mu, var: np.zeros((len(y), len(mu))))
+    rng = np.random.default_rng(7)
+    seqs = [rng.normal(size=20) for _ in range(10)]
+    cfg = H.HMMConfig(L=10, sweeps=6000, burn_in=1, merge=False, resample_concentrations=True,
+                      alpha_kappa_prior=(6.0, 2.0), rho_prior=(2.0, 6.0), gamma_prior=(4.0, 4.0))
+    res = H.fit(seqs, cfg, seed=1)
+    alpha, kappa, gamma = np.array(res.concentrations[300:]).T
+    assert np.mean(alpha + kappa) == pytest.approx(3.0, abs=0.35)
+    assert np.mean(kappa / (alpha + kappa)) == pytest.approx(0.25, abs=0.06)
+    assert np.mean(gamma) == pytest.approx(1.0, abs=0.15)

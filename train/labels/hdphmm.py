@@ -9,8 +9,9 @@ Model (truncation L):
 
 One sweep: forward-filtering backward-sampling of every sequence's states given the
 parameters; table counts m_jk of the Chinese restaurant franchise with the sticky override
-correction (Fox et al. 2008, app. A); beta | m-bar; pi | beta, n; emissions | z; optionally the
-concentrations (alpha + kappa, rho = kappa / (alpha + kappa), gamma) by auxiliary variables.
+correction (Fox et al. 2008, app. A), and those of pi_0's restaurant (the first states); beta |
+m-bar, m0; pi | beta, n; emissions | z; optionally the concentrations (alpha + kappa, rho =
+kappa / (alpha + kappa), gamma) by auxiliary variables.
 The result is the Viterbi sequence under the kept sample (after burn-in) with the highest
 likelihood, which avoids the label-switching trouble of averaging assignments over sweeps.
 
@@ -178,6 +179,24 @@ def sticky_override(m, beta, rho, rng):
     return mbar, w
 
 
+def sample_beta(n, n0, alpha, kappa, gamma, beta, rng):
+    """beta | z through the auxiliary table counts -> (beta, m, mbar, w, m0).
+
+    Every restaurant's tables are beta's customers: the transition rows' (m, less the tables
+    the kappa override opened: mbar) and the initial distribution's, pi0 ~ Dir(alpha*beta), whose
+    customers are the sequences' first states (m0, concentration alpha*beta_k, no kappa).
+    Leaving m0 out samples beta as if pi0 did not depend on it: with many sequences the unused
+    first states spread over too many states (a review measured 3.5 used states where the
+    prior has 2.6; tests/test_hdphmm.py checks both against the exact posterior)."""
+    L = len(beta)
+    m = sample_tables(n, alpha, beta, kappa, rng)
+    rho = kappa / (alpha + kappa)
+    mbar, w = sticky_override(m, beta, rho, rng)
+    m0 = np.diag(sample_tables(np.diag(n0), alpha, beta, 0.0, rng))
+    beta = dirichlet(gamma / L + mbar.sum(axis=0) + m0, rng)
+    return beta, m, mbar, w, m0
+
+
 def dirichlet(conc, rng):
     """Dirichlet draw via gammas, floored so no probability is exactly 0 (rows stay usable)."""
     g = rng.standard_gamma(np.maximum(conc, 1e-12))
@@ -343,16 +362,15 @@ def fit(sequences, config: HMMConfig = HMMConfig(), prior: NIX2Prior | None = No
         fwd, logz = forward(ll, A, pi0, starts)
         logliks[sweep] = logz
         if sweep >= config.burn_in and logz > best[0]:
-            best = (logz, (mu.copy(), var.copy(), A.copy(), pi0.copy(), beta.copy()), sweep)
+            # the concentrations with the sample they belong to (they move with resampling)
+            best = (logz, (mu.copy(), var.copy(), A.copy(), pi0.copy(), beta.copy(), alpha, gamma, kappa), sweep)
         z = backward_sample(fwd, A, starts, rng)
 
         n, n0 = transition_counts(z, starts, L)
-        m = sample_tables(n, alpha, beta, kappa, rng)
-        rho = kappa / (alpha + kappa)
-        mbar, w = sticky_override(m, beta, rho, rng)
-        beta = dirichlet(gamma / L + mbar.sum(axis=0), rng)
+        beta, m, mbar, w, m0 = sample_beta(n, n0, alpha, kappa, gamma, beta, rng)
         if config.resample_concentrations:
-            alpha, kappa, gamma = _resample_concentrations(n, m, mbar, w, alpha, kappa, gamma, config, rng)
+            alpha, kappa, gamma = _resample_concentrations(n, m, mbar + np.diag(m0), w, alpha, kappa, gamma,
+                                                           config, rng)
         A = dirichlet(alpha * beta[None, :] + kappa * np.eye(L) + n, rng)
         pi0 = dirichlet(alpha * beta + n0, rng)
         mu, var = sample_emissions(y, z, L, prior, rng)
@@ -361,14 +379,14 @@ def fit(sequences, config: HMMConfig = HMMConfig(), prior: NIX2Prior | None = No
             progress(sweep + 1, config.sweeps, logz, len(np.unique(z)))
     seconds = time.perf_counter() - t0
 
-    mu_b, var_b, A_b, pi0_b, beta_b = best[1]
+    mu_b, var_b, A_b, pi0_b, beta_b, alpha_b, gamma_b, kappa_b = best[1]
     zfinal = viterbi(gaussian_loglik(y, mu_b, var_b), A_b, pi0_b, starts)
     n_sampled = len(np.unique(zfinal))
     if config.merge:
-        zfinal = merge_indistinguishable(y, zfinal, prior, starts, gamma)
+        zfinal = merge_indistinguishable(y, zfinal, prior, starts, gamma_b)
     bounds = np.cumsum([0] + lengths)
     zs = [zfinal[a:b] for a, b in zip(bounds[:-1], bounds[1:])]
-    return HMMResult(zs, mu_b, var_b, A_b, pi0_b, beta_b, logliks, alpha, gamma, kappa, seconds,
+    return HMMResult(zs, mu_b, var_b, A_b, pi0_b, beta_b, logliks, alpha_b, gamma_b, kappa_b, seconds,
                      config.sweeps, best[2], n_sampled, conc_trace)
 
 
@@ -386,10 +404,15 @@ def _resample_concentrations(n, m, mbar, w, alpha, kappa, gamma, cfg, rng):
     rho = rng.beta(c0 + w.sum(), d0 + m.sum() - w.sum())
     total = mbar.sum()
     if total > 0:
+        # beta ~ Dir(gamma/L): its customers (the tables mbar_.k) sit at tables of a CRP of
+        # concentration gamma/L per dish; their number K replaces the DP's "dishes used", which
+        # is exact only as L -> infinity and biased gamma low at L = 10 (a review: 1.08
+        # against the exact 1.55)
+        L = mbar.shape[0]
+        K = int(sample_tables(np.diag(mbar.sum(axis=0)), gamma, np.full(L, 1.0 / L), 0.0, rng).sum())
         r = rng.beta(gamma + 1.0, total)
         s = rng.random() < total / (total + gamma)
-        k_used = int((mbar.sum(axis=0) > 0).sum())
         g0, h0 = cfg.gamma_prior
-        gamma = rng.gamma(g0 + k_used - s, 1.0 / (h0 - np.log(r)))
+        gamma = rng.gamma(g0 + K - s, 1.0 / (h0 - np.log(r)))
     ak = max(float(ak), 1e-6)
     return ak * (1.0 - rho), ak * rho, max(float(gamma), 1e-6)
