@@ -194,6 +194,7 @@ class CanLink:
         while not self._stop.is_set():
             bus = self.bus
             if bus is None:
+                self.rx.check_timeouts()   # the navigator's outage counts while the bus is down too
                 self._stop.wait(0.05)
                 continue
             try:

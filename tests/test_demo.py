@@ -66,35 +66,29 @@ def test_a_stage_that_failed_is_not_skipped_on_its_old_stamp(tmp_path):
         run_stages(out, chain(False))                   # upstream current: downstream is still not
 
 
-def test_a_rerun_on_the_same_inputs_continues_and_a_changed_one_replaces(tmp_path, capsys):
-    """The training stage gets --resume when it runs again on what it ran on before (killed: its
-    stamp went first) and --overwrite when its command or an upstream stage changed, or with
-    --fresh; neither flag is part of the stamp's command."""
-    a, b = make_drive(tmp_path / "a"), make_drive(tmp_path / "b")
+def test_the_stage_flags_continue_unless_fresh_and_stay_out_of_the_stamp(tmp_path, capsys):
+    """The training stage runs with --resume --overwrite (the trainer continues its own killed
+    run and replaces another one), with --overwrite alone under --fresh; neither is part of
+    the stamp's command, so adding them re-runs nothing."""
+    a = make_drive(tmp_path / "a")
     out = tmp_path / "out"
 
-    def chain(quick=True):
-        return [Stage("up", ["check", str(a), *(["--quick"] if quick else [])], [a / "poses.txt"]),
-                Stage("down", ["check", str(b)], [b / "images.txt"],
-                      continue_args=["--quick"], replace_args=["--debug"])]
+    def chain():
+        return [Stage("down", ["check", str(a)], [a / "images.txt"], continue_args=["--quick"],
+                      replace_args=["--debug"])]
 
-    def down_command():
+    def command():
         line = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("[down] tracenet")]
         return line[0].split()[-1] if line else None
 
     run_stages(out, chain())
-    assert down_command() == "--debug"          # the first run: its upstream ran too
-    (out / ".stages" / "down.json").unlink()    # as a run killed mid-stage leaves it
+    assert command() == "--quick"
     run_stages(out, chain())
-    assert down_command() == "--quick"
+    assert command() is None                     # current: skipped
+    (out / ".stages" / "down.json").unlink()     # as a run killed mid-stage leaves it
     run_stages(out, chain())
-    assert down_command() is None               # current: skipped
-    run_stages(out, chain(quick=False))         # upstream redone
-    assert down_command() == "--debug"
-    run_stages(out, chain(quick=False), fresh=True)
-    assert down_command() == "--debug"
-    stamp = out / ".stages" / "down.json"
-    stamp.write_text(stamp.read_text().replace("check", "check-older"))   # its own command changed
-    run_stages(out, chain(quick=False))
-    assert down_command() == "--debug"
-    assert '"--debug"' not in stamp.read_text() and '"--quick"' not in stamp.read_text()
+    assert command() == "--quick"
+    run_stages(out, chain(), fresh=True)
+    assert command() == "--debug"
+    stamp = (out / ".stages" / "down.json").read_text()
+    assert '"--debug"' not in stamp and '"--quick"' not in stamp

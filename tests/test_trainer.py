@@ -480,8 +480,10 @@ def test_a_fresh_run_into_a_folder_holding_a_run_is_refused_unless_overwrite(tmp
     with pytest.raises(ValueError, match=r"run: holds a training run \(last.pt, epoch 2 of 2\); --resume"):
         train(cfg(tmp_path, "run", epochs=1, seed=5), progress=False)
     assert first.read_bytes() == before
-    with pytest.raises(ValueError, match="give one of them"):
-        train(cfg(tmp_path, "run", epochs=1), resume=True, overwrite=True, progress=False)
+    # a typo found after the old run's checks must not cost it
+    with pytest.raises(ValueError, match="--hold-out nope: no such drive"):
+        train(cfg(tmp_path, "run", epochs=1, hold_out=("nope",)), overwrite=True, progress=False)
+    assert first.read_bytes() == before
     # half-written metrics / plot from a killed run go too
     (tmp_path / "run" / ".metrics.csv.ab12cd34.tmp").write_text("epoch\n")
     (tmp_path / "run" / ".learning-curves.png.ab12cd34.png").write_bytes(b"\x89PNG")
@@ -491,3 +493,18 @@ def test_a_fresh_run_into_a_folder_holding_a_run_is_refused_unless_overwrite(tmp
     assert read_payload(replaced)["epoch"] == 0 and all(torch.equal(a[k], b[k]) for k in a)
     assert [r["epoch"] for r in csv.DictReader(open(tmp_path / "run" / "metrics.csv"))] == ["1"]
     assert not [p.name for p in (tmp_path / "run").iterdir() if p.name.startswith(".") and p.name != ".lock"]
+
+
+def test_resume_with_overwrite_continues_this_run_and_replaces_another(tmp_path):
+    """`--resume --overwrite` (what tracenet demo passes): the same run killed after an epoch
+    continues to the uninterrupted result; a run of other options is replaced by a fresh one."""
+    train(cfg(tmp_path, "cut", epochs=3, _stop_after_epochs=1), progress=False)
+    resumed = train(cfg(tmp_path, "cut", epochs=3), resume=True, overwrite=True, progress=False)
+    full = train(cfg(tmp_path, "full", epochs=3), progress=False)
+    a, b = weights(resumed), weights(full)
+    assert read_payload(resumed)["epoch"] == 2 and all(torch.equal(a[k], b[k]) for k in a)
+    replaced = train(cfg(tmp_path, "cut", epochs=1, lr=2e-3), resume=True, overwrite=True, progress=False)
+    fresh = train(cfg(tmp_path, "fresh", epochs=1, lr=2e-3), progress=False)
+    a, b = weights(replaced), weights(fresh)
+    assert read_payload(replaced)["epoch"] == 0 and all(torch.equal(a[k], b[k]) for k in a)
+    assert [r["epoch"] for r in csv.DictReader(open(tmp_path / "cut" / "metrics.csv"))] == ["1"]

@@ -33,8 +33,7 @@ class Stage:
     seconds: float = 0.0
     skipped: bool = False
     log: Path = field(default=None)
-    # appended when the stage runs again on the same inputs with the same command (a killed
-    # run: its stamp went first) / otherwise; not part of the stamp's command
+    # appended when the stage runs / when it runs under --fresh; not part of the stamp's command
     continue_args: list = field(default_factory=list)
     replace_args: list = field(default_factory=list)
 
@@ -73,7 +72,10 @@ def plan(out: Path, small: bool, seed: int = 0) -> list:
                         "--backbone", "efficientnet_lite0", "--pretrained", "imagenet", "--freeze-blocks", "3",
                         "--trunk-blocks", "10", "--augment", "strong", "--zone-negatives",
                         "--photometric-norm", "standardise", "--ml-pos-weight", "2"],
-              [traind / "last.pt"], continue_args=["--resume"], replace_args=["--overwrite"]),
+              [traind / "last.pt"],
+              # the trainer continues the run there when it is this one (a killed stage: same
+              # options and labels) and replaces it otherwise; --fresh always starts over
+              continue_args=["--resume", "--overwrite"], replace_args=["--overwrite"]),
         Stage("export", ["export", str(traind / "last.pt"), "--out", str(model)], [model]),
         Stage("evaluate", ["evaluate", str(traind / "last.pt"), demos[-1], test, "--out", str(out / "eval"),
                            "--quiet", "--every", "3" if small else "2"],
@@ -92,16 +94,14 @@ def run_stages(out: Path, stages, fresh: bool = False, python=sys.executable) ->
     upstream_redone = False
     for st in stages:
         stamp = _stamp(out, st)
-        same_inputs = not fresh and not upstream_redone
-        same_command = not stamp.exists() or json.loads(stamp.read_text()).get("args") == st.args
-        current = same_inputs and stamp.exists() and same_command and all(Path(p).exists() for p in st.outputs)
+        current = (not fresh and not upstream_redone and stamp.exists()
+                   and json.loads(stamp.read_text()).get("args") == st.args
+                   and all(Path(p).exists() for p in st.outputs))
         if current:
             st.skipped = True
             print(f"[{st.name}] up to date, skipped", flush=True)
             continue
-        # a training killed by Ctrl-C continues where its last checkpoint is; one whose inputs or
-        # command changed starts over in the same folder
-        args = [*st.args, *(st.continue_args if same_inputs and same_command else st.replace_args)]
+        args = [*st.args, *(st.replace_args if fresh else st.continue_args)]
         print(f"[{st.name}] tracenet {' '.join(args)}", flush=True)
         # the old stamp goes first: a run that fails now must not leave it vouching for outputs
         # of an older upstream (the next run would skip this stage on it)

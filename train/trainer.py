@@ -278,10 +278,9 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, overwri
     """Train into cfg.out -> its last.pt.  A folder that already holds a run (last.pt) is
     continued with resume=True, replaced with overwrite=True, and refused otherwise: a fresh
     run there would overwrite the first one's checkpoint epoch by epoch (a forgotten
-    --resume)."""
+    --resume).  Both: continue it when it is this run (same options and labels), else replace
+    it (what `tracenet demo` passes: a killed stage continues, a changed one starts over)."""
     world, rank = _dist_info()
-    if resume and overwrite:
-        raise ValueError("--resume continues the run in --out, --overwrite replaces it: give one of them")
     held = _run_in(Path(cfg.out))
     if held and not (resume or overwrite):
         # every rank sees the same folder, so every rank refuses (none waits in a barrier)
@@ -298,6 +297,8 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, overwri
         raise ValueError("--full-frames runs in one process only, not under torchrun")
     if world > 1 and not torch.distributed.is_initialized():
         backend = "nccl" if torch.cuda.is_available() else "gloo"
+        if torch.cuda.is_available():   # this process's GPU, for NCCL's own tensors too (the loss balance)
+            torch.cuda.set_device(_device())
         torch.distributed.init_process_group(backend)
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
@@ -330,24 +331,31 @@ def _train_into(out: Path, cfg: TrainConfig, resume: bool, progress: bool, world
             print(f"removed {stale.name}, a checkpoint half-written when an earlier run was killed")
         for name, suffix in (("metrics.csv", ".tmp"), ("learning-curves.png", ".png"), ("train-config.json", ".tmp")):
             remove_stale_temps(out / name, suffix)   # a kill inside their atomic writes
-        if overwrite:
-            # the old run goes first: its checkpoint beside the new run's metrics would be
-            # resumed as if it were the new run's after a kill in the first epoch
-            for name in ("last.pt", "metrics.csv", "learning-curves.png", "train-config.json"):
-                (out / name).unlink(missing_ok=True)
 
     mcfg = TraceNetConfig.from_dict(dict(cfg.model)) if cfg.model else TraceNetConfig()
     payload = read_payload(last) if resume and last.exists() else None
     if resume and payload is None and rank == 0:
         print(f"no checkpoint at {last}: starting fresh")
+    # what the labels say, not where they lie: --resume may read them from another folder, but
+    # not other labels (a re-run of tracenet label into the same folder, another index)
+    drive_paths, examples = examples_from_labels(cfg.labels)
+    labels_digest = hashlib.sha256(repr(([p.name for p in drive_paths], examples)).encode()).hexdigest()
+    other = ""   # why the run in `out` is not this run
     if payload is not None and not {"train_config", "balancer"} <= set(payload.get("extra", {})):
-        raise ValueError(f"--resume {last}: not a checkpoint of tracenet train (no saved options or loss "
-                         "balance); train into another --out")
-    if payload is not None:
-        changed = resume_differences(payload["extra"]["train_config"], cfg)
-        if changed:
-            raise ValueError(f"--resume {last}: the options differ from the run it continues ({'; '.join(changed)}); "
-                             "resume with the same options, or train into another --out")
+        other = "not a checkpoint of tracenet train (no saved options or loss balance)"
+    elif payload is not None and (changed := resume_differences(payload["extra"]["train_config"], cfg)):
+        other = f"the options differ from the run it continues ({'; '.join(changed)})"
+    elif payload is not None and payload["extra"].get("labels_digest", labels_digest) != labels_digest:
+        other = (f"the labels in {cfg.labels} are not those the run was trained on (tracenet label re-run, "
+                 "or another labels index)")
+    if other and not overwrite:
+        raise ValueError(f"--resume {last}: {other}; resume with the same options and labels, "
+                         "train into another --out, or add --overwrite to replace it")
+    if other:   # --resume --overwrite: continue this run, or replace another one
+        if rank == 0:
+            print(f"--resume {last}: {other}: replacing it (--overwrite)")
+        payload = None
+    replacing = overwrite and payload is None
     start = read_payload(cfg.init) if cfg.init and payload is None else None
     if payload is not None or start is not None:
         mcfg = TraceNetConfig.from_dict(dict((payload or start)["model_args"]))
@@ -361,14 +369,6 @@ def _train_into(out: Path, cfg: TrainConfig, resume: bool, progress: bool, world
         # it continues from are kept beside it
         model.load_state_dict(payload["extra"].get("trained_weights", payload["model"]))
 
-    drive_paths, examples = examples_from_labels(cfg.labels)
-    # what the labels say, not where they lie: --resume may read them from another folder, but
-    # not other labels (a re-run of tracenet label into the same folder, another index)
-    labels_digest = hashlib.sha256(repr(([p.name for p in drive_paths], examples)).encode()).hexdigest()
-    if payload is not None and payload["extra"].get("labels_digest", labels_digest) != labels_digest:
-        raise ValueError(f"--resume {last}: the labels in {cfg.labels} are not those the run was trained on "
-                         "(tracenet label re-run, or another labels index); resume with the same labels, "
-                         "or train into another --out")
     held = {i for i, p in enumerate(drive_paths) if p.name in set(cfg.hold_out)}
     if len(held) != len(set(cfg.hold_out)):
         found = {drive_paths[i].name for i in held}
@@ -457,6 +457,12 @@ def _train_into(out: Path, cfg: TrainConfig, resume: bool, progress: bool, world
                  if frame_pool is not None else "")
               + f"{cfg.epochs} epochs x {cfg.steps_per_epoch} steps x {cfg.batch_size} views"
               + (f" + {cfg.full_frames} whole frames" if cfg.full_frames else "") + f" x {world} process(es)")
+        if replacing:
+            # the old run goes now, once every check has passed (a typo must not cost it), and
+            # before the first write: its checkpoint beside the new run's metrics would be
+            # resumed as if it were the new run's after a kill in the first epoch
+            for name in ("last.pt", "metrics.csv", "learning-curves.png", "train-config.json"):
+                (out / name).unlink(missing_ok=True)
         atomic_write_text(out / "train-config.json", json.dumps(asdict(cfg), indent=2))
     csv_path = out / "metrics.csv"
     fields = ["epoch", "step", "seconds", "lr", "loss_ml", "loss_distance", "loss_top1",
