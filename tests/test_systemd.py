@@ -200,8 +200,20 @@ def test_install_service_keeps_an_edited_unit_and_network_file(tmp_path):
     _install(tmp_path)
     assert unit.read_text() == (UNITS / "tracenet-runtime.service").read_text()
     assert (unit.parent / "tracenet-runtime.service.tracenet-old").read_text().endswith("# older\n")
+    # --force replaces an edited file and keeps the edit aside
+    net.write_text(net.read_text().replace("BitRate=500000", "BitRate=125000"))
     _install(tmp_path, "--force")
     assert net.read_text() == (UNITS / "80-can0.network").read_text()
+    assert "BitRate=125000" in (net.parent / "80-can0.network.tracenet-old").read_text()
+    # with a manifest, a file this installer never wrote is an admin's own: kept
+    own = root / "etc/systemd/network/80-can1.network"
+    own.write_text("[Match]\nName=can1\n# the admin's\n")
+    r = subprocess.run([sys.executable, "-m", "tracenet.cli", "install-service", "--root", str(root),
+                        "--venv", sys.prefix, "--vcan", "--can-interface", "can1"], cwd=REPO,
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and "# the admin's" in own.read_text() and "80-can1.network was edited" in r.stderr
+    # ... and the last install's 80-can0.network, unedited and no longer written, goes
+    assert not net.exists() and f"removed {net}" in r.stdout
 
 
 def test_install_service_for_another_can_interface(tmp_path):

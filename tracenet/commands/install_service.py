@@ -127,19 +127,26 @@ def _install(args) -> int:
     manifest_path = _stage(root, f"{prefix}/install-manifest.json")
     manifest = _read_manifest(manifest_path)
 
+    had_manifest = bool(manifest)
+    old_conffiles = {p for p in manifest if p.startswith("/etc/systemd/")}
+
     def put(path, text, mode=0o644, conffile=False):
         import hashlib
 
         dest = _stage(root, path)
         new_sha = hashlib.sha256(text.encode()).hexdigest()
-        if conffile and dest.is_file() and not args.force:
+        old_conffiles.discard(path)
+        if conffile and dest.is_file():
             old = dest.read_text(errors="replace")
             old_sha = hashlib.sha256(old.encode()).hexdigest()
-            if old_sha not in (new_sha, manifest.get(path, old_sha)):   # edited since we wrote it
+            # edited since we wrote it, or (with a manifest) a file we never wrote: an admin's own
+            edited = old_sha != new_sha and (old_sha != manifest[path] if path in manifest else had_manifest)
+            if edited and not args.force:
                 atomic_write_text(dest.with_name(dest.name + ".tracenet-new"), text)
                 kept_edits.append(dest)   # the manifest keeps the last version this installer wrote
                 return
-            if path not in manifest and old_sha != new_sha:   # from an install that kept no record
+            if old_sha != new_sha and (edited or path not in manifest):
+                # replaced under --force, or from an install older than the manifest: kept aside
                 atomic_write_text(dest.with_name(dest.name + ".tracenet-old"), old)
         atomic_write_text(dest, text)
         os.chmod(dest, mode)
@@ -235,6 +242,17 @@ def _install(args) -> int:
     if docs.is_file():
         put(f"{prefix}/docs/runtime.md", docs.read_text())
 
+    for path in sorted(old_conffiles):   # written by the last install, not by this one (--can-interface changed)
+        import hashlib
+
+        dest = _stage(root, path)
+        if dest.is_file() and hashlib.sha256(dest.read_bytes()).hexdigest() == manifest[path]:
+            dest.unlink()
+            print(f"removed {dest} (the last install's, not this one's)")
+        elif dest.is_file():
+            print(f"warning: {dest} is the last install's, edited since, and no longer written; left in place",
+                  file=sys.stderr)
+        manifest.pop(path)
     atomic_write_text(manifest_path, json.dumps(manifest, indent=2, sort_keys=True) + "\n")
     for w in written:
         print(f"wrote {w}")
