@@ -105,7 +105,7 @@ def test_temporal_scores_what_the_runtime_filter_passes(tmp_path):
     cv2.imwrite(str(d / "images" / "000006.png"), paint_frame(314, 628, {"straight": (314, 150)}))
     conf = tmp_path / "runtime.toml"
     conf.write_text("[filter]\nk = 2\nn = 3\nreset_after_ms = 1000.0\n")
-    r = run(model, d, "--out", tmp_path / "ev", "--quiet", "--temporal", conf)
+    r = run(model, d, "--out", tmp_path / "ev", "--quiet", "--temporal", "--runtime-config", conf)
     assert r.returncode == 0, r.stderr
     res = json.loads((tmp_path / "ev" / "evaluation.json").read_text())["familiar"]
     raw, filtered = res["complete"], res["complete_filtered"]
@@ -116,9 +116,13 @@ def test_temporal_scores_what_the_runtime_filter_passes(tmp_path):
     assert filtered["classes"]["left"]["recall"] == 11 / 12 and filtered["classes"]["straight"]["recall"] == 11 / 12
     assert "2-of-3 filter" in r.stdout
     # --every 2 still infers every frame for the filter, and scores frames 0, 2, ... 10
-    r = run(model, d, "--out", tmp_path / "ev2", "--quiet", "--temporal", conf, "--every", "2")
+    r = run(model, d, "--out", tmp_path / "ev2", "--quiet", "--temporal", "--runtime-config", conf, "--every", "2")
     res = json.loads((tmp_path / "ev2" / "evaluation.json").read_text())["familiar"]
     assert res["complete_filtered"]["frames"] == res["complete"]["frames"] == 6
     assert res["complete_filtered"]["classes"]["left"]["recall"] == 5 / 6    # frame 0; frame 6 voted back
     assert res["complete"]["classes"]["left"]["recall"] == 5 / 6             # frame 6
     assert res["complete_filtered"]["classes"]["straight"]["recall"] == 5 / 6
+    # a filter valid for a 30 fps camera clears its history at every gap of this 25 fps drive
+    conf.write_text("[camera]\nfps = 30.0\n[filter]\nreset_after_ms = 35.0\n")
+    r = run(model, d, "--out", tmp_path / "ev3", "--quiet", "--temporal", "--runtime-config", conf)
+    assert r.returncode == 1 and "reset_after_ms = 35 clears its history at every gap" in r.stderr

@@ -137,6 +137,17 @@ def evaluate(model_path, drive_paths, out_dir, every: int = 1, threshold: float 
         if isinstance(predictor, OnnxPredictor) and len(drive):
             predictor.check_size(drive.image(0).shape[:2], str(path))   # before any frame is scored
         groups.setdefault(_group(drive), []).append(drive)
+    if temporal is not None:
+        from runtime.sources import drive_period
+
+        for drives in groups.values():
+            for d in drives:
+                period = drive_period(d)
+                if period is not None and temporal.reset_after_ms / 1000.0 <= period:
+                    # every gap would clear the filter's history: nothing would ever pass
+                    raise ValueError(f"{d.root}: frames every {1000 * period:.0f} ms, but the filter's "
+                                     f"reset_after_ms = {temporal.reset_after_ms:g} clears its history at every "
+                                     "gap: score with the [filter] of a runtime.toml for this camera rate")
     for group, drives in groups.items():
         complete = CompleteAffordanceScore(predictor.classes, predictor.stride)
         standard = StandardViewScore(predictor.classes, predictor.stride) if isinstance(predictor, TorchPredictor) else None

@@ -12,10 +12,12 @@ def add_arguments(p):
     p.add_argument("--threshold", type=finite_float, default=None, help="existence threshold (default: the model's, 0.9)")
     p.add_argument("--threads", type=int, default=0,
                    help="torch / ONNX Runtime threads (default 0: torch's choice, 1 for ONNX Runtime)")
-    p.add_argument("--temporal", nargs="?", const="", default=None, metavar="RUNTIME_TOML",
+    p.add_argument("--temporal", action="store_true",
                    help="also score the runtime's k-of-n filter over the frames in order (what the robot acts "
-                        "on), with the [filter] of this runtime.toml, or its defaults when none is named; every "
-                        "frame is then inferred, every N-th scored")
+                        "on); every frame is then inferred, every N-th scored")
+    p.add_argument("--runtime-config", metavar="RUNTIME_TOML", default=None,
+                   help="with --temporal: the [filter] (and a [model] threshold) of this runtime.toml "
+                        "(default: the runtime's defaults)")
     p.add_argument("--quiet", action="store_true")
 
 
@@ -30,12 +32,19 @@ def run(args) -> int:
     if args.threads < 0:
         raise ValueError(f"--threads must be 0 (the default: torch's choice, 1 for ONNX Runtime) or more, "
                          f"got {args.threads}")
-    temporal = None
-    if args.temporal is not None:
+    temporal, threshold = None, args.threshold
+    if args.runtime_config and not args.temporal:
+        raise ValueError("--runtime-config gives --temporal its filter: add --temporal")
+    if args.temporal:
         from runtime.config import FilterConfig, load_config
 
-        temporal = load_config(args.temporal).filter if args.temporal else FilterConfig()
-    results = evaluate(args.model, args.drives, args.out, every=args.every, threshold=args.threshold,
+        temporal = FilterConfig()
+        if args.runtime_config:
+            rc = load_config(args.runtime_config)
+            temporal = rc.filter
+            if threshold is None and rc.model.threshold >= 0:   # as the daemon decodes
+                threshold = rc.model.threshold
+    results = evaluate(args.model, args.drives, args.out, every=args.every, threshold=threshold,
                        threads=args.threads, progress=not args.quiet, temporal=temporal)
     print(render_markdown(results))
     print(f"tables and pictures: {args.out}")
