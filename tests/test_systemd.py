@@ -475,6 +475,8 @@ def test_an_installed_units_drop_ins_count(tmp_path):
     where, sb = unit_sandbox(unit)
     assert where == unit and sb.private == () and sb.hidden == ("/home", "/root", "/run/user")
     assert unit_sandbox(tmp_path / "absent.service")[0] == SOURCE_UNIT
+    (tmp_path / "tracenet-runtime.service.d" / "20-gone.conf").symlink_to(tmp_path / "nowhere")
+    assert unit_sandbox(unit)[1].private == ()   # a dangling drop-in is skipped, not an error
 
 
 def test_run_check_warns_about_paths_the_service_cannot_reach(tmp_path, capsys):

@@ -74,8 +74,13 @@ def unit_sandbox(installed: Path = INSTALLED_UNIT) -> tuple[Path | None, Sandbox
     for unit in (installed, SOURCE_UNIT):
         if unit.is_file():
             # drop-ins (systemctl edit) override the unit, in name order, as systemd reads them
-            parts = [unit, *sorted(unit.with_name(unit.name + ".d").glob("*.conf"))]
-            return unit, read_sandbox("\n".join(p.read_text(errors="replace") for p in parts))
+            texts = []
+            for part in [unit, *sorted(unit.with_name(unit.name + ".d").glob("*.conf"))]:
+                try:
+                    texts.append(part.read_text(errors="replace"))
+                except OSError:   # unreadable, a dangling link: the warnings are advice, not a check
+                    continue
+            return unit, read_sandbox("\n".join(texts))
     return None, Sandbox()
 
 
