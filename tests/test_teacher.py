@@ -79,6 +79,6 @@ def test_student_trains_on_cached_teacher_scores(tmp_path, monkeypatch):
     # a second run over the same file and drives reads the cache instead of scoring again
     monkeypatch.setattr(teacher, "score_drive", lambda *a, **k: pytest.fail("scored again"))
     train(TrainConfig(out=str(tmp_path / "student"), teacher=str(onnx_path), full_frames=2, batch_size=0,
-                      **base), resume=False, progress=False)
+                      **base), overwrite=True, progress=False)   # the cache stays
     with pytest.raises(ValueError, match="--teacher sets the targets of whole frames"):
         train(TrainConfig(out=str(tmp_path / "x"), teacher=str(onnx_path), batch_size=4, **base), progress=False)
