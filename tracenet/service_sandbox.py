@@ -86,25 +86,26 @@ def unit_sandbox(installed: Path = INSTALLED_UNIT) -> tuple[Path | None, Sandbox
 
 def unreachable(reads: dict, writes: dict, sb: Sandbox) -> list[str]:
     """One line per path the service could not read (`reads`: name -> path) or keep what it
-    writes (`writes`); empty paths are skipped."""
+    writes (`writes`); empty and relative paths are skipped."""
     out = []
-    for name, path in reads.items():
-        if not path or not path.startswith("/"):
-            continue
-        if top := under(path, sb.hidden):
-            out.append(f"{name} {path}: hidden from the service (ProtectHome= covers {top})")
-        elif top := under(path, sb.private):
-            out.append(f"{name} {path}: the service has its own empty {top} (PrivateTmp=yes)")
-    for name, path in writes.items():
-        if not path or not path.startswith("/"):
-            continue
-        if top := under(path, sb.hidden):
-            out.append(f"{name} {path}: hidden from the service (ProtectHome= covers {top})")
-        elif top := under(path, sb.private):
-            out.append(f"{name} {path}: written to the service's private {top}, gone when it stops (PrivateTmp=yes)")
-        elif sb.read_only_home and under(path, HOME_PLACES):
-            out.append(f"{name} {path}: read-only to the service (ProtectHome=read-only)")
-        elif sb.writable is not None and not under(path, sb.writable):
-            out.append(f"{name} {path}: read-only to the service (ProtectSystem=strict; it may write "
-                       f"{', '.join(p for p in sb.writable if p.startswith('/var/') and p not in sb.private)})")
+    for paths, writing in ((reads, False), (writes, True)):
+        for name, path in paths.items():
+            if path and path.startswith("/") and (why := _why_unreachable(path, sb, writing)):
+                out.append(f"{name} {path}: {why}")
     return out
+
+
+def _why_unreachable(path: str, sb: Sandbox, writing: bool) -> str:
+    if top := under(path, sb.hidden):
+        return f"hidden from the service (ProtectHome= covers {top})"
+    if top := under(path, sb.private):
+        return (f"written to the service's private {top}, gone when it stops (PrivateTmp=yes)" if writing
+                else f"the service has its own empty {top} (PrivateTmp=yes)")
+    if not writing:
+        return ""
+    if sb.read_only_home and under(path, HOME_PLACES):
+        return "read-only to the service (ProtectHome=read-only)"
+    if sb.writable is not None and not under(path, sb.writable):
+        places = ", ".join(p for p in sb.writable if p.startswith("/var/") and p not in sb.private)
+        return f"read-only to the service (ProtectSystem=strict; it may write {places})"
+    return ""
