@@ -281,8 +281,8 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, overwri
     --resume).  Both: continue it when it is this run (same options and labels), else replace
     it (what `tracenet demo` passes: a killed stage continues, a changed one starts over)."""
     world, rank = _dist_info()
-    held = _run_in(Path(cfg.out))
-    if held and not (resume or overwrite):
+    # the checkpoint is read only to say what a refused folder holds (a resume reads it anyway)
+    if not (resume or overwrite) and (held := _run_in(Path(cfg.out))):
         # every rank sees the same folder, so every rank refuses (none waits in a barrier)
         raise ValueError(f"{cfg.out}: holds a training run ({held}); --resume continues it, --overwrite "
                          "replaces it, or train into another --out")

@@ -100,6 +100,7 @@ def run(args) -> int:
 
 
 def _install(args) -> int:
+    import hashlib
     import json
     import os
     import re
@@ -131,8 +132,6 @@ def _install(args) -> int:
     old_conffiles = {p for p in manifest if p.startswith("/etc/systemd/")}
 
     def put(path, text, mode=0o644, conffile=False):
-        import hashlib
-
         dest = _stage(root, path)
         new_sha = hashlib.sha256(text.encode()).hexdigest()
         old_conffiles.discard(path)
@@ -243,8 +242,6 @@ def _install(args) -> int:
         put(f"{prefix}/docs/runtime.md", docs.read_text())
 
     for path in sorted(old_conffiles):   # written by the last install, not by this one (--can-interface changed)
-        import hashlib
-
         dest = _stage(root, path)
         if dest.is_file() and hashlib.sha256(dest.read_bytes()).hexdigest() == manifest[path]:
             dest.unlink()
