@@ -479,6 +479,61 @@ def test_an_installed_units_drop_ins_count(tmp_path):
     assert unit_sandbox(unit)[1].private == ()   # a dangling drop-in is skipped, not an error
 
 
+def test_drop_ins_are_read_from_systemds_folders_in_its_order(tmp_path):
+    """systemd.unit(5): drop-ins of the unit type, of each dash prefix and of the unit itself, under
+    /etc, /run, /usr/local/lib and /usr/lib; one file per name (the highest folder's), applied
+    in name order."""
+    from tracenet.service_sandbox import SOURCE_UNIT, dropin_dirs, dropins, unit_sandbox
+
+    assert dropin_dirs("tracenet-runtime.service") == ["service.d", "tracenet-.service.d",
+                                                       "tracenet-runtime.service.d"]
+    etc, run, lib = tmp_path / "etc", tmp_path / "run", tmp_path / "lib"
+    unit = etc / "tracenet-runtime.service"
+    etc.mkdir()
+    unit.write_text(SOURCE_UNIT.read_text())
+
+    def conf(root, folder, name, text):
+        (root / folder).mkdir(parents=True, exist_ok=True)
+        (root / folder / name).write_text("[Service]\n" + text + "\n")
+
+    conf(lib, "tracenet-runtime.service.d", "10-tmp.conf", "PrivateTmp=no")       # a package's
+    conf(run, "service.d", "20-home.conf", "ProtectHome=read-only")                # every service's, at run time
+    roots = (etc, run, lib)
+    assert [p.parent.parent.name + "/" + p.name for p in dropins(unit.name, roots)] == \
+        ["lib/10-tmp.conf", "run/20-home.conf"]
+    sb = unit_sandbox(unit, roots)[1]
+    assert sb.private == () and sb.hidden == () and sb.read_only_home
+    # the same name in /etc hides the package's; a later name wins over an earlier one
+    conf(etc, "tracenet-.service.d", "10-tmp.conf", "PrivateTmp=yes")
+    conf(etc, "tracenet-runtime.service.d", "30-home.conf", "ProtectHome=yes")
+    sb = unit_sandbox(unit, roots)[1]
+    assert sb.private == ("/tmp", "/var/tmp") and sb.hidden == ("/home", "/root", "/run/user")
+    assert unit_sandbox(unit, (etc,))[1].read_only_home is False   # only the roots given are read
+
+
+def test_install_service_reads_the_drop_ins_already_installed(tmp_path):
+    """A drop-in the robot already has (ProtectHome=read-only, as the warning itself advises)
+    lets a venv under /home start: install-service does not warn about it then."""
+    import tempfile
+
+    if not os.path.isdir("/dev/shm"):
+        pytest.skip("no /dev/shm for a venv outside the folders the unit hides")
+    venv = Path(tempfile.mkdtemp(dir="/dev/shm")) / "venv"
+    (venv / "bin").mkdir(parents=True)
+    (venv / "bin" / "python").write_text("")
+    (venv / "pyvenv.cfg").write_text("home = /home/alice/py/bin\n")
+    root = tmp_path / "r"
+    cmd = [sys.executable, "-m", "tracenet.cli", "install-service", "--root", str(root), "--venv", str(venv)]
+    first = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert first.returncode == 0 and "lies under /home/alice" in first.stderr, first.stderr
+    d = root / "etc/systemd/system/tracenet-runtime.service.d"
+    d.mkdir(parents=True)
+    (d / "50-home.conf").write_text("[Service]\nProtectHome=read-only\n")
+    again = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert again.returncode == 0 and "lies under" not in again.stderr, again.stderr
+    shutil.rmtree(venv.parent)
+
+
 def test_run_check_warns_about_paths_the_service_cannot_reach(tmp_path, capsys):
     """A config valid for a shell (model in /tmp, stats into the repo) passes run --check, with a
     warning per path the service's sandbox hides or makes read-only."""

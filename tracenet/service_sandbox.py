@@ -68,19 +68,55 @@ def read_sandbox(text: str) -> Sandbox:
                    read_only_home=home == "read-only", writable=writable, can_devices=tuple(waits))
 
 
-def unit_sandbox(installed: Path = INSTALLED_UNIT) -> tuple[Path | None, Sandbox]:
-    """The installed unit's sandbox (with its drop-ins) where there is one, else the source
-    tree's; (None, an empty Sandbox) where neither is here (a wheel without systemd/)."""
+# where systemd looks for a system unit's drop-ins, highest priority first (systemd.unit(5):
+# /etc over /run over /usr/local/lib over /usr/lib; a name in a higher one hides the same name below)
+DROPIN_ROOTS = (Path("/etc/systemd/system"), Path("/run/systemd/system"),
+                Path("/usr/local/lib/systemd/system"), Path("/usr/lib/systemd/system"))
+
+
+def dropin_dirs(unit_name: str) -> list[str]:
+    """The drop-in folder names that apply to `unit_name`, as systemd (>= 246) reads them: the
+    unit type's ("service.d"), each dash prefix's ("tracenet-.service.d"), the unit's own."""
+    stem, dot, kind = unit_name.rpartition(".")
+    parts = stem.split("-")
+    prefixes = ["-".join(parts[:i]) + "-" for i in range(1, len(parts))]
+    return [f"{kind}.d", *[f"{p}.{kind}.d" for p in prefixes], f"{unit_name}.d"]
+
+
+def dropins(unit_name: str, roots=DROPIN_ROOTS) -> list[Path]:
+    """The drop-in files systemd merges after the unit, in the order it applies them: every
+    *.conf of every drop-in folder under every root, one per file name (the highest-priority
+    root's), sorted by file name."""
+    chosen: dict[str, Path] = {}
+    for root in roots:
+        for folder in dropin_dirs(unit_name):
+            for conf in sorted((Path(root) / folder).glob("*.conf")):
+                chosen.setdefault(conf.name, conf)
+    return [chosen[name] for name in sorted(chosen)]
+
+
+def read_unit(unit: Path, roots, text: str | None = None) -> Sandbox:
+    """The sandbox of `unit` (or of `text`, a unit of that name about to be installed) with the
+    drop-ins found under `roots`."""
+    texts = [] if text is None else [text]
+    for part in [*([unit] if text is None else []), *dropins(unit.name, roots)]:
+        try:
+            texts.append(part.read_text(errors="replace"))
+        except OSError:   # unreadable, a dangling link: the warnings are advice, not a check
+            continue
+    return read_sandbox("\n".join(texts))
+
+
+def unit_sandbox(installed: Path = INSTALLED_UNIT, roots=None) -> tuple[Path | None, Sandbox]:
+    """The installed unit's sandbox (with its drop-ins: `systemctl edit`, packages, /run) where
+    there is one, else the source tree's (with the drop-ins already installed, which will apply
+    to it); (None, an empty Sandbox) where neither is here (a wheel without systemd/).  `roots`:
+    the drop-in roots (default: the installed unit's folder, then systemd's others)."""
+    if roots is None:
+        roots = (installed.parent, *[r for r in DROPIN_ROOTS if r != installed.parent])
     for unit in (installed, SOURCE_UNIT):
         if unit.is_file():
-            # drop-ins (systemctl edit) override the unit, in name order, as systemd reads them
-            texts = []
-            for part in [unit, *sorted(unit.with_name(unit.name + ".d").glob("*.conf"))]:
-                try:
-                    texts.append(part.read_text(errors="replace"))
-                except OSError:   # unreadable, a dangling link: the warnings are advice, not a check
-                    continue
-            return unit, read_sandbox("\n".join(texts))
+            return unit, read_unit(unit, roots)
     return None, Sandbox()
 
 

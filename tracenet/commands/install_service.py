@@ -44,16 +44,17 @@ def add_arguments(p):
     p.add_argument("--force", action="store_true", help="overwrite an existing runtime.toml")
 
 
-def hidden_python(venv) -> str:
+def hidden_python(venv, unit_text: str | None = None, roots=None) -> str:
     """Where the service could not reach the venv's interpreter (the unit's ProtectHome= and
-    PrivateTmp=, read from the unit this installs): the path under /home, /root, /run/user,
-    /tmp or /var/tmp of the venv itself or of its base Python (pyvenv.cfg `home`), or "" when
-    neither is."""
+    PrivateTmp=, read from `unit_text`, the unit this installs (default: the source tree's), with
+    the drop-ins already under `roots` (default: systemd's folders), which will apply to it): the
+    path under /home, /root, /run/user, /tmp or /var/tmp of the venv itself or of its base Python
+    (pyvenv.cfg `home`), or "" when neither is."""
     from pathlib import Path
 
-    from tracenet.service_sandbox import SOURCE_UNIT, read_sandbox, under
+    from tracenet.service_sandbox import DROPIN_ROOTS, SOURCE_UNIT, read_unit, under
 
-    sb = read_sandbox(SOURCE_UNIT.read_text())
+    sb = read_unit(SOURCE_UNIT, DROPIN_ROOTS if roots is None else roots, unit_text)
 
     venv = Path(venv).resolve()
     places = [str(venv)]
@@ -257,7 +258,9 @@ def _install(args) -> int:
         print(f"warning: {k} was edited since the last install and is kept; the new version is "
               f"{k.name}.tracenet-new beside it (merge it, or --force to replace; a drop-in survives "
               "updates)", file=sys.stderr)
-    hidden = hidden_python(venv)
+    from tracenet.service_sandbox import DROPIN_ROOTS
+
+    hidden = hidden_python(venv, service, [_stage(root, str(r)) for r in DROPIN_ROOTS])
     if hidden:  # said last, where it is read, and after any error that stops the install
         print(f"warning: the venv's Python lies under {hidden}, which the unit's ProtectHome= / PrivateTmp= hide "
               "from the service: it will not start. Make the venv from a system Python (e.g. /usr/bin/python3 -m "
