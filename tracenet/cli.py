@@ -22,6 +22,7 @@ COMMANDS = {
     "show": "show",
     "label": "label",
     "train": "train",
+    "soup": "soup",
     "evaluate": "evaluate",
     "export": "export",
     "run": "run",
