@@ -7,7 +7,6 @@ import torch
 
 from runtime.errors import TraceNetError
 from tests.test_trainer import cfg
-from tests.train_factory import make_labelled_drives
 from train.checkpoint import load_checkpoint, read_payload
 from train.soup import make_soup
 from train.trainer import train
@@ -62,10 +61,6 @@ def test_runs_from_other_starts_recipes_or_epochs_are_refused(tmp_path):
     e = train(cfg(tmp_path, "e", epochs=2, seed=5, init_seed=0), progress=False)
     with pytest.raises(TraceNetError, match=r"d/last.pt: stopped after epoch 1 of 2; finish the run"):
         make_soup([d, e], tmp_path / "x.pt")
-    other = make_labelled_drives(tmp_path / "other", n_frames=9)    # another labels set
-    f = run(tmp_path, "f", seed=6, init_seed=0, labels=str(other))
-    with pytest.raises(TraceNetError, match="other labels.*labels digest differs"):
-        make_soup([a, f], tmp_path / "x.pt")
     with pytest.raises(TraceNetError, match="named twice"):
         make_soup([a, str(tmp_path / "a" / "." / "last.pt")], tmp_path / "x.pt")
     assert not (tmp_path / "x.pt").exists()

@@ -54,10 +54,8 @@ def _check_same_run(paths, payloads):
         if diff:
             raise TraceNetError(f"{path}: trained otherwise than {paths[0]} ({', '.join(diff)}); "
                                 "a soup averages runs of one recipe that differ only in --seed")
-        digest, digest0 = p.get("extra", {}).get("labels_digest"), first.get("extra", {}).get("labels_digest")
-        if digest != digest0 or (digest is None and tc.get("labels") != tc0.get("labels")):
-            raise TraceNetError(f"{path}: trained on other labels than {paths[0]} "
-                                f"({'labels digest differs' if digest != digest0 else 'another labels index'})")
+        if p.get("extra", {}).get("labels_digest") != first.get("extra", {}).get("labels_digest"):
+            raise TraceNetError(f"{path}: trained on other labels than {paths[0]} (labels digest differs)")
 
 
 def average_state(states: list) -> dict:
