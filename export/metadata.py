@@ -44,8 +44,6 @@ def training_data(payload: dict) -> dict:
     out = {"data": data or None, "train": train or None, "epoch": payload.get("epoch")}
     if isinstance(extra.get("val"), dict):
         out["val"] = extra["val"]
-    if isinstance(extra.get("soup"), dict):   # `tracenet soup`: train.seed is the first run's
-        out["soup"] = extra["soup"]
     return out
 
 

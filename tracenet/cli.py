@@ -22,7 +22,6 @@ COMMANDS = {
     "show": "show",
     "label": "label",
     "train": "train",
-    "soup": "soup",
     "evaluate": "evaluate",
     "export": "export",
     "run": "run",

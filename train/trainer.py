@@ -49,8 +49,6 @@ class TrainConfig:
     weight_decay: float = 1e-4
     warmup_steps: int = 50
     seed: int = 0
-    init_seed: int = -1              # >= 0: the heads' random start from this seed instead of `seed`
-                                     # (runs that differ only in their views can be averaged: train/soup.py)
     straight_keep: float = 1 / 6     # the paper kept about one sixth of the straight frames
     class_balanced: bool = True
     views: str = "SPN"               # ablation: which view kinds (S / P / N)
@@ -361,7 +359,7 @@ def _train_into(out: Path, cfg: TrainConfig, resume: bool, progress: bool, world
     start = read_payload(cfg.init) if cfg.init and payload is None else None
     if payload is not None or start is not None:
         mcfg = TraceNetConfig.from_dict(dict((payload or start)["model_args"]))
-    torch.manual_seed(cfg.seed if cfg.init_seed < 0 else cfg.init_seed)
+    torch.manual_seed(cfg.seed)
     model = build_model(mcfg, load_pretrained=payload is None and start is None)
     if start is not None:
         model.load_state_dict(start["model"])

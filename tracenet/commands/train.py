@@ -35,9 +35,6 @@ def add_arguments(p):
                    help="views per step and process (0 with --full-frames N: whole frames only)")
     p.add_argument("--lr", type=finite_float, default=1e-3)
     p.add_argument("--seed", type=seed_int, default=0)
-    p.add_argument("--init-seed", type=seed_int, default=None, metavar="SEED",
-                   help="the new layers' random start from this seed instead of --seed (default: --seed); "
-                        "runs with one start and different --seed can be averaged by `tracenet soup`")
     p.add_argument("--views", default="SPN", help="view kinds for the ablations: any of S, P, N")
     p.add_argument("--branches", default="T+M+D", help="T, T+M or T+M+D")
     p.add_argument("--augment", default="light", help="none | light | strong")
@@ -162,8 +159,7 @@ def run(args) -> int:
              "global_context": args.global_context, "view_size": args.view_size,
              "row_position": args.row_position, "centre_head": args.centre_head}
     cfg = TrainConfig(labels=str(labels), out=args.out, epochs=args.epochs, steps_per_epoch=args.steps,
-                      batch_size=args.batch, lr=args.lr, seed=args.seed,
-                      init_seed=-1 if args.init_seed is None else args.init_seed, straight_keep=args.straight_keep,
+                      batch_size=args.batch, lr=args.lr, seed=args.seed, straight_keep=args.straight_keep,
                       class_balanced=not args.no_balance, views=args.views, branches=args.branches,
                       augment=args.augment, threads=args.threads, hold_out=tuple(args.hold_out),
                       freeze_blocks=args.freeze_blocks, pu_prior=args.pu_prior,
