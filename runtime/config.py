@@ -3,7 +3,7 @@
 Every field has a default, so an empty file is a valid configuration (it expects the model at
 /var/lib/tracenet/model.onnx and a V4L2 camera at /dev/video0).  Unknown keys, wrong types and
 out-of-range values are refused with one line naming the key, e.g.
-``runtime.toml: [filter] k = 9 must be <= [filter] n (5)``.
+``runtime.toml: [filter] k = 9 must be in [1, [filter] n (5)]``.
 
 The [can] section is special: besides the few keys this runtime reads itself (CAN_OWN_KEYS),
 every key is handed to ``can.Bus(**kwargs)`` unchanged (interface, channel, bitrate, fd, ...).

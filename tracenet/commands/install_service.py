@@ -41,7 +41,9 @@ def add_arguments(p):
     p.add_argument("--can-interface", default="can0", metavar="NAME",
                    help="the CAN interface the daemon uses (default %(default)s): the unit waits for this "
                         "device and networkd brings it up (80-NAME.network); the [can] channel must name it too")
-    p.add_argument("--force", action="store_true", help="overwrite an existing runtime.toml")
+    p.add_argument("--force", action="store_true",
+                   help="overwrite an existing runtime.toml, and unit or network files edited since the last "
+                        "install (those kept beside as NAME.tracenet-old)")
 
 
 def hidden_python(venv, unit_text: str | None = None, roots=None) -> str:
