@@ -296,6 +296,11 @@ class ViewSampler:
             if self.oracle:
                 row = self.store.drives[ex.drive].truth[ex.frame]
                 oracle_targets(view, row, label.cls, img.shape[:2], mirrored, self.zone_hw)
+            # two known positives in one view (extras, the oracle): a softmax over "only the
+            # assigned class" would train the other known-present class down, so top-1 learns
+            # nothing here (the paper's one-class-per-view assumption does not hold)
+            if int((view.targets["ml"] > 0).sum()) > 1:
+                view.targets["top1"] = -1
             pixels = crop(img, view)
             zone = None
             if self.zone_negatives is not None and view.kind in ("S", "P"):
@@ -329,7 +334,7 @@ class ViewSampler:
             else:
                 outside.append(None)
             inside = centre is not None and bool(np.all((centre >= 0) & (centre < self.size)))
-            centres.append((centre[0], int(view.targets["top1"])) if inside else ((0.0, 0.0), -1))
+            centres.append((centre[0], int(view.targets["cls"])) if inside else ((0.0, 0.0), -1))
             crops.append(np.ascontiguousarray(pixels))
             views.append(view)
             lifts.append(lift)

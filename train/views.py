@@ -98,7 +98,7 @@ def targets_for(kind: str, label: PartialLabel, k: int = len(CLASSES)) -> dict:
     if kind == "S":  # the only view with a fixed reference to the ground: distance
         dist[label.cls] = label.distance_m
         dist_mask[label.cls] = 1.0
-    return {"ml": ml, "dist": dist, "dist_mask": dist_mask, "top1": top1}
+    return {"ml": ml, "dist": dist, "dist_mask": dist_mask, "top1": top1, "cls": top1}
 
 
 def outside_zone_cells(zone_xyxy, view_size: int, stride: int, offset_xy, margin: float) -> np.ndarray:
@@ -194,9 +194,9 @@ def stack_targets(views, outside=None) -> dict:
         n = next((m.shape[0] for m in outside if m is not None), 1)
         t["out_mask"] = np.stack([np.zeros((n, n), np.float32) if m is None else m.astype(np.float32)
                                   for m in outside])
-        # the view's assigned class (its top-1 target; S / P views always have one), not the
-        # argmax of ml: an oracle view can carry several positives
-        t["out_cls"] = np.array([-1 if m is None or not m.any() else int(v.targets["top1"])
+        # the view's assigned class ("cls": S / P views always have one), not the argmax of ml
+        # (an oracle view or one with extras can carry several positives) nor top1 (then -1)
+        t["out_cls"] = np.array([-1 if m is None or not m.any() else int(v.targets["cls"])
                                  for v, m in zip(views, outside)], np.int64)
     return t
 
