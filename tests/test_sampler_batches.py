@@ -135,3 +135,23 @@ def test_top1_is_dropped_on_views_with_two_known_positives():
     assert (t["out_cls"][both & masked] == STRAIGHT).all() and (both & masked).any()
     inside = t["centre_cls"] >= 0
     assert (t["centre_cls"][both & inside] == STRAIGHT).all() and (both & inside).any()
+
+
+class TallStore(Store):
+    def image(self, d, f):
+        return np.full((480, 640, 3), 90, np.uint8)
+
+
+def test_a_standard_view_below_its_safe_zone_says_nothing_of_the_class():
+    """A 640x480 frame with a straight centre at v = 100: the zone (55..145) lies above the
+    standard view (256..480), which would otherwise be +1 for straight and, with zone negatives,
+    negative for it in every cell. Its distance still trains."""
+    zn = dict(zone_negatives=(16, (7.5, 7.5), 16.0), centres=(STRAIGHT,))
+    high = [Example(0, 0, PartialLabel(STRAIGHT, 320.0, 100.0, 15.0))]
+    _, t, kinds = ViewSampler(TallStore(), high, 224, kinds=("S",), mirror=False, **zn).batch(np.random.default_rng(0), 4)
+    assert (t["ml"][:, STRAIGHT] == 0).all() and (t["top1"] == -1).all()
+    assert (t["out_cls"] == -1).all() and not t["out_mask"].any() and (t["centre_cls"] == -1).all()
+    assert (t["dist_mask"][:, STRAIGHT] == 1).all() and (t["dist"][:, STRAIGHT] == 15.0).all()
+    low = [Example(0, 0, PartialLabel(STRAIGHT, 320.0, 400.0, 4.0))]
+    _, t, _ = ViewSampler(TallStore(), low, 224, kinds=("S",), mirror=False, **zn).batch(np.random.default_rng(0), 4)
+    assert (t["ml"][:, STRAIGHT] == 1).all() and (t["top1"] == STRAIGHT).all() and (t["out_cls"] == STRAIGHT).all()

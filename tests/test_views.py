@@ -198,6 +198,8 @@ def test_sampler_zone_masks_never_cover_the_attention_centre():
             seen.add(k)
             if k == "N":
                 assert int(t["out_cls"][i]) == -1 and float(t["out_mask"][i].sum()) == 0
+            elif int(t["top1"][i]) < 0:   # an S view below its class's zone (v < 135 here): no mask
+                assert k == "S" and int(t["out_cls"][i]) == -1 and float(t["out_mask"][i].sum()) == 0
             else:
                 assert int(t["out_cls"][i]) == int(t["top1"][i])
                 assert 0 < float(t["out_mask"][i].sum()) < 14 * 14

@@ -289,6 +289,13 @@ class ViewSampler:
                                      "safe zone inside the frame; add S or P views (--views)")
                 continue
             view = got[0]
+            if view.kind == "S" and zone_target(view.box, img.shape[:2], label.u, label.v, self.zone_hw) < 1:
+                # the safe zone reaches above the standard view (a tall frame, a centre near the
+                # horizon): the view does not show its class, so it says nothing of it (a +1
+                # here, and a zone mask of all cells, would contradict each other); the distance,
+                # read off the ground the view does show, still holds
+                view.targets["ml"][label.cls] = 0.0
+                view.targets["top1"] = view.targets["cls"] = -1
             if extras:
                 extra_targets(view, extras, img.shape[:2], self.zone_hw)
             for k in absent:  # absent from the whole frame, so from every view of it
@@ -303,12 +310,12 @@ class ViewSampler:
                 view.targets["top1"] = -1
             pixels = crop(img, view)
             zone = None
-            if self.zone_negatives is not None and view.kind in ("S", "P"):
+            if self.zone_negatives is not None and view.targets["cls"] >= 0:   # S / P views
                 zx0, zy0, zx1, zy1 = safe_zone(img.shape[:2], label, self.zone_hw)
                 zone = np.array([[zx0, zy0], [zx1, zy0], [zx0, zy1], [zx1, zy1]], float) - (view.x0, view.y0)
             # the assigned class's attention centre, a point that moves with the pixels like the zone
             centre = None
-            if view.kind in ("S", "P") and label.cls in self.centres:
+            if view.targets["cls"] >= 0 and label.cls in self.centres:
                 centre = np.array([[label.u - view.x0, label.v - view.y0]], float)
             params = None
             # pixels from the view's bottom edge down to the frame's (TraceNet.cell_rows)

@@ -15,6 +15,10 @@ and carry exactly the supervision the paper gives each kind (absent classes: unk
     P        +1        0        -               c
     N        -1        0        -               -1 (none)
 
+(`targets["cls"]` keeps c for the zone mask and the centre; the sampler, train/dataset.py, sets
+top1 to -1 where a view holds two known positives, and an S view below c's zone says nothing
+of c.)
+
 Optional (TrainConfig.zone_negatives): S and P views also say where the assigned class is NOT.
 The cells of the view whose centres lie outside the safe zone (grown by a margin) are the
 region "away from the assigned attention centre" that the paper's negative views take whole;
