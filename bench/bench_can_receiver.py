@@ -13,7 +13,6 @@ Prints a markdown table for docs/benchmarks.md.
 from __future__ import annotations
 
 import argparse
-import os
 import random
 import shutil
 import subprocess

@@ -60,7 +60,7 @@ def test_failed_write_keeps_the_previous_checkpoint(tmp_path):
 
 def test_truncated_and_foreign_files_raise_clear_errors(tmp_path):
     net, cfg = small()
-    path = save_checkpoint(tmp_path / "c.pt", net, cfg)
+    save_checkpoint(tmp_path / "c.pt", net, cfg)
     data = (tmp_path / "c.pt").read_bytes()
     (tmp_path / "trunc.pt").write_bytes(data[: len(data) // 2])
     with pytest.raises(TraceNetError, match="trunc.pt: cannot read checkpoint, truncated"):

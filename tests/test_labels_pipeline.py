@@ -294,7 +294,7 @@ def test_resized_frames_are_refused(drives, tmp_path, capsys):
     last = d.image_path(len(d) - 1)
     cv2.imwrite(str(last), cv2.resize(cv2.imread(str(last)), (d.camera.width // 2, d.camera.height // 2)))
     rc, _, err = run(["label", paths[0], small, "--out", str(tmp_path / "o"), *SWEEPS, "--no-figures"], capsys)
-    assert rc == 1 and f"images.txt:" in err and f"camera.yaml says {d.camera.width}x{d.camera.height}" in err, err
+    assert rc == 1 and "images.txt:" in err and f"camera.yaml says {d.camera.width}x{d.camera.height}" in err, err
 
 
 def test_two_drives_of_one_name_are_told_apart_everywhere(drives, tmp_path, capsys):

@@ -256,8 +256,6 @@ def test_the_default_pinhole_looks_straight_ahead_through_the_image_centre():
 def test_the_camera_model_points_where_the_resized_image_shows(crop, size):
     """A bright dot at a projected point, pushed through the real crop and cv2 resize, lands
     where the transformed camera projects the same scene point (the half-pixel convention)."""
-    import cv2
-
     cam = pinhole(1280, 640, 90.0)
     cfg = CameraConfig(crop=crop, fit="stretch")
     plan = make_plan(1280, 640, cfg, *size)

@@ -182,7 +182,7 @@ class CompleteAffordanceScore:
         """Per class: recall where it was the demonstrated action; p / r / acc where it was not."""
         out = {}
         for c, name in enumerate(self.classes):
-            (dtp, dfp, dfn, dtn), (otp, ofp, ofn, otn) = self.split[c, 1], self.split[c, 0]
+            (dtp, _, dfn, _), (otp, ofp, ofn, otn) = self.split[c, 1], self.split[c, 0]
             out[name] = {"demonstrated_recall": ratio(dtp, dtp + dfn), "demonstrated_n": int(self.split[c, 1].sum()),
                          "other_precision": ratio(otp, otp + ofp), "other_recall": ratio(otp, otp + ofn),
                          "other_accuracy": ratio(otp + otn, self.split[c, 0].sum()),

@@ -189,7 +189,7 @@ def validate(model, store, examples, cfg: TraceNetConfig, frozen=(), max_views=3
     """Top-1 and multi-label accuracy on standard views of held-out labelled frames."""
     from train.dataset import to_tensor
     from train.model.photometric import frame_statistics
-    from train.views import crop, standard_view
+    from train.views import standard_view
 
     model.eval()
     exs = examples[:: max(1, len(examples) // max_views)]

@@ -37,7 +37,7 @@ def run(args) -> int:
         raise ValueError(f"--pull-for must be positive, got {args.pull_for:g}")
     if pull_at >= 0 and pull_at + args.pull_for >= args.seconds:
         raise ValueError("--pull-at + --pull-for must end before --seconds")
-    r = run_bench(BenchOptions(Path(args.out), args.model, args.drive, args.seconds, args.pull_at, args.pull_for,
+    run_bench(BenchOptions(Path(args.out), args.model, args.drive, args.seconds, args.pull_at, args.pull_for,
                                args.threads, args.heavy))
     print((Path(args.out) / "bench.md").read_text())
     return 0

@@ -214,8 +214,6 @@ def _install(args) -> int:
             any_pin = r'''(?m)^[ \t]*sha256[ \t]*=[ \t]*("[^"\n]*"|'[^'\n]*')'''
             kept, n = re.subn(any_pin, pin, config_path.read_text(), count=1)
             if n:
-                from runtime.files import atomic_write_text
-
                 atomic_write_text(config_path, kept)
                 print(f"config: {config_path} kept, its [model] sha256 pin updated to the new model")
             else:

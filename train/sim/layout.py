@@ -144,7 +144,7 @@ def plan_demo_route(graph: RoadGraph, rng, small: bool) -> list:
 
 
 def plan_test_route(graph: RoadGraph, rng, demo: list, small: bool) -> list:
-    from .routes import plan_route, route_features, route_length
+    from .routes import plan_route, route_features
 
     target = 40.0 if small else 180.0
     fwd = {(a, b) for a, b in zip(demo, demo[1:])}
@@ -254,8 +254,6 @@ def place_scenery(world: World, rng, route_nodes: list) -> None:
     road_only = verge.copy()
     verge = cv2.dilate(verge, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (9, 9)))  # ~2 m verge
     occ.grid = verge.copy()
-
-    route_edges = {frozenset(p) for r in route_nodes for p in zip(r, r[1:])}
 
     # driveways and parking lots along edges, away from the nodes
     for e in g.edges:

@@ -40,7 +40,6 @@ class RoutePath:
             raise ValueError("a route needs at least two nodes")
         self.graph, self.nodes, self.name = graph, list(nodes), name
         pieces = [graph.pos(nodes[0])[None, :]]
-        lengths = []
         self.maneuvers: list[RouteManeuver] = []
         cursor = graph.pos(nodes[0]).copy()
         s = 0.0
