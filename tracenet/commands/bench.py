@@ -38,6 +38,6 @@ def run(args) -> int:
     if pull_at >= 0 and pull_at + args.pull_for >= args.seconds:
         raise ValueError("--pull-at + --pull-for must end before --seconds")
     run_bench(BenchOptions(Path(args.out), args.model, args.drive, args.seconds, args.pull_at, args.pull_for,
-                               args.threads, args.heavy))
+                           args.threads, args.heavy))
     print((Path(args.out) / "bench.md").read_text())
     return 0
