@@ -392,22 +392,27 @@ def test_install_service_does_not_claim_a_pin_a_kept_config_lacks(tmp_path):
     assert "pin updated" not in r.stdout and "no [model] sha256 pin" in r.stdout
 
 
+def fake_venv(home: str) -> Path:
+    """A venv (bin/python, pyvenv.cfg) made from a Python at `home`, in /dev/shm: outside /tmp,
+    which PrivateTmp= hides too, so only the base Python's place is under test."""
+    import tempfile
+
+    if not os.path.isdir("/dev/shm"):
+        pytest.skip("no /dev/shm for a venv outside the folders the unit hides")
+    venv = Path(tempfile.mkdtemp(dir="/dev/shm")) / "venv"
+    (venv / "bin").mkdir(parents=True)
+    (venv / "bin" / "python").write_text("")
+    (venv / "pyvenv.cfg").write_text(f"home = {home}\ninclude-system-site-packages = false\n")
+    return venv
+
+
 def test_install_service_warns_when_protecthome_hides_the_python(tmp_path):
     """ProtectHome=yes hides /home, /root and /run/user from the service: a venv made from a
     Python there cannot start, and install-service says so (it still installs: a staging root
     may be built on a developer's machine)."""
-    import tempfile
-
     from tracenet.commands.install_service import hidden_python
 
-    if not os.path.isdir("/dev/shm"):
-        pytest.skip("no /dev/shm for a venv outside the folders the unit hides")
-    # the fake venv outside /tmp (PrivateTmp= hides that too, tested below): only its base
-    # Python's place is under test here
-    venv = Path(tempfile.mkdtemp(dir="/dev/shm")) / "venv"
-    (venv / "bin").mkdir(parents=True)
-    (venv / "bin" / "python").write_text("")
-    (venv / "pyvenv.cfg").write_text("home = /home/alice/.pyenv/versions/3.11.7/bin\ninclude-system-site-packages = false\n")
+    venv = fake_venv("/home/alice/.pyenv/versions/3.11.7/bin")
     assert hidden_python(venv) == "/home/alice/.pyenv/versions/3.11.7/bin"
     r = subprocess.run([sys.executable, "-m", "tracenet.cli", "install-service", "--root", str(tmp_path / "r"),
                         "--venv", str(venv)], cwd=REPO, capture_output=True, text=True, timeout=120)
@@ -514,14 +519,7 @@ def test_drop_ins_are_read_from_systemds_folders_in_its_order(tmp_path):
 def test_install_service_reads_the_drop_ins_already_installed(tmp_path):
     """A drop-in the robot already has (ProtectHome=read-only, as the warning itself advises)
     lets a venv under /home start: install-service does not warn about it then."""
-    import tempfile
-
-    if not os.path.isdir("/dev/shm"):
-        pytest.skip("no /dev/shm for a venv outside the folders the unit hides")
-    venv = Path(tempfile.mkdtemp(dir="/dev/shm")) / "venv"
-    (venv / "bin").mkdir(parents=True)
-    (venv / "bin" / "python").write_text("")
-    (venv / "pyvenv.cfg").write_text("home = /home/alice/py/bin\n")
+    venv = fake_venv("/home/alice/py/bin")
     root = tmp_path / "r"
     cmd = [sys.executable, "-m", "tracenet.cli", "install-service", "--root", str(root), "--venv", str(venv)]
     first = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=120)
