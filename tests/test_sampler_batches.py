@@ -67,7 +67,8 @@ def test_zone_masks_move_with_the_jitter_and_the_mirror():
     rng = np.random.default_rng(0)
     exs = [Example(0, i, PartialLabel(c, float(rng.integers(100, 250)), float(rng.integers(150, 260)), 5.0))
            for i, c in enumerate((0, 1, 2) * 4)]
-    sampler = ViewSampler(Store(), exs, 224, kinds=("S", "P"), mirror=True, augmenter=Shift(replace(PRESETS["none"], geometric_prob=1.0)),
+    shift = Shift(replace(PRESETS["none"], geometric_prob=1.0))
+    sampler = ViewSampler(Store(), exs, 224, kinds=("S", "P"), mirror=True, augmenter=shift,
                           zone_negatives=(16, (7.5, 7.5), 16.0), centres=(0, 1, 2))
     checked = 0
     for seed in range(3):
@@ -124,8 +125,9 @@ def test_top1_is_dropped_on_views_with_two_known_positives():
     are present, so a softmax target of 'straight' alone would train 'left' down where it is
     known to be; the zone mask and the centre still belong to the assigned class."""
     ex = Example(0, 0, PartialLabel(STRAIGHT, 320.0, 144.0, 15.0), extras=(PartialLabel(LEFT, 290.0, 180.0, 8.0),))
-    _, t, kinds = ViewSampler(Store(), [ex], 224, kinds=("S", "P"), mirror=False,
-                              zone_negatives=(16, (7.5, 7.5), 16.0), centres=(STRAIGHT,)).batch(np.random.default_rng(0), 30)
+    sampler = ViewSampler(Store(), [ex], 224, kinds=("S", "P"), mirror=False,
+                          zone_negatives=(16, (7.5, 7.5), 16.0), centres=(STRAIGHT,))
+    _, t, kinds = sampler.batch(np.random.default_rng(0), 30)
     both = (t["ml"] == 1).sum(dim=1) > 1
     assert both.any() and not both.all()
     assert (t["top1"][both] == -1).all(), t["top1"][both]
@@ -148,7 +150,8 @@ def test_a_standard_view_below_its_safe_zone_says_nothing_of_the_class():
     negative for it in every cell. Its distance still trains."""
     zn = dict(zone_negatives=(16, (7.5, 7.5), 16.0), centres=(STRAIGHT,))
     high = [Example(0, 0, PartialLabel(STRAIGHT, 320.0, 100.0, 15.0))]
-    _, t, kinds = ViewSampler(TallStore(), high, 224, kinds=("S",), mirror=False, **zn).batch(np.random.default_rng(0), 4)
+    sampler = ViewSampler(TallStore(), high, 224, kinds=("S",), mirror=False, **zn)
+    _, t, kinds = sampler.batch(np.random.default_rng(0), 4)
     assert (t["ml"][:, STRAIGHT] == 0).all() and (t["top1"] == -1).all()
     assert (t["out_cls"] == -1).all() and not t["out_mask"].any() and (t["centre_cls"] == -1).all()
     assert (t["dist_mask"][:, STRAIGHT] == 1).all() and (t["dist"][:, STRAIGHT] == 15.0).all()

@@ -9,7 +9,8 @@ DESCRIPTION = (
     "Listen to the runtime's frames on a CAN bus, validate them (length, E2E CRC, counter, timeouts), "
     "apply the fail-safe (no valid turn command for 200 ms, or heartbeat fault -> stop), send the "
     "navigator intent every 100 ms and print what the drive controller would do. The bus comes from "
-    "--interface/--channel or python-can's own configuration (CAN_INTERFACE, CAN_CHANNEL, ~/can.conf or /etc/can.conf). "
+    "--interface/--channel or python-can's own configuration (CAN_INTERFACE, CAN_CHANNEL, ~/can.conf or "
+    "/etc/can.conf). "
     "On exit (after --duration, Ctrl-C or SIGTERM) prints frames received/rejected by kind.")
 
 
