@@ -221,11 +221,12 @@ def test_distance_cell_is_the_view_at_its_window(backbone):
     hd = dist.shape[2]
     # last row's window: padded rows [16*(hd-1), 16*(hd-1) + 224) = image rows [90, 314)
     assert 16 * (hd - 1) - net.pad_top(314) == 314 - 224
-    # column j is the standard view centred at u = 16 j + 112, as the decoder and the sampler say
+    # column j is the standard view centred at u = 16 j + 111.5 (pixel centres at integers), as
+    # the decoder and the sampler say
     lay = net.layout((314, 628))
     for j in range(net.output_hw((314, 628))[1][1]):
-        u = 16 * j + 112
-        if u + 112 <= 628:
+        u = 16 * j + 111.5
+        if 16 * j + 224 <= 628:
             assert distance_column(u, lay, 27) == j
             assert standard_view((314, 628), PartialLabel(0, u, 200.0, 5.0)) == (16 * j, 90)
         else:  # the last column's view sticks out 12 px: the sampler clamps the view at 404, nearest column 25

@@ -56,7 +56,7 @@ def test_sampler_guarantees(frame):
         assert v.size == S and inside(v.box, hw), v
         if v.kind == "S":
             assert v.box[3] == hw[0]                          # reaches the image bottom
-            centred = abs(v.x0 + S / 2 - label.u) <= 0.5
+            centred = abs(v.x0 + (S - 1) / 2 - label.u) <= 0.5  # pixel centres at integers
             clamped = v.x0 in (0, hw[1] - S)
             assert centred or clamped
         elif v.kind == "P":
@@ -140,11 +140,17 @@ def test_mirror_swaps_left_right_and_mirrors_u():
     img = np.random.default_rng(0).integers(0, 255, (314, w, 3), dtype=np.uint8)
     mir = mirror_image(img)
     assert (mir[150, 527] == img[150, 100]).all() and mir.flags["C_CONTIGUOUS"]
-    # the standard view of the mirrored frame is the mirror of the standard view
-    lab = PartialLabel(2, 201.0, 150.0, 3.0)
-    x0, _ = standard_view((314, w), lab)
-    mx0, _ = standard_view((314, w), mirror_label(lab, w))
-    assert abs(mx0 - (w - S - x0)) <= 1   # a pixel apart at most (edge vs pixel-centre rounding)
+    # the standard view and the safe zone of the mirrored frame are the mirrors of the frame's,
+    # to the pixel, at whole, half and other centres, near the middle and clamped at the edges
+    for u in [201.0, 201.5, 202.5, 313.5, 314.0, 300.5, 327.5, 20.0, 600.25]:
+        lab = PartialLabel(2, u, 150.5, 3.0)
+        x0, _ = standard_view((314, w), lab)
+        mx0, _ = standard_view((314, w), mirror_label(lab, w))
+        assert mx0 == w - S - x0, u
+        zx0, zy0, zx1, zy1 = safe_zone((314, w), lab, ZONE)
+        mz = safe_zone((314, w), mirror_label(lab, w), ZONE)
+        assert mz == (w - zx1, zy0, w - zx0, zy1), u
+        assert abs((x0 + (S - 1) / 2) - np.clip(u, (S - 1) / 2, w - 1 - (S - 1) / 2)) <= 0.5, u
 
 
 def test_downsample_straight_keeps_turns_and_a_sixth_of_straight():

@@ -25,6 +25,7 @@ from runtime.temporal import TemporalFilter
 from train.metrics import (CompleteAffordanceScore, StandardViewScore, complete_table_markdown,
                            demonstration_table_markdown, standard_table_markdown, switch_table_markdown,
                            truth_sets, truth_switch_distance)
+from train.views import PartialLabel, standard_view
 
 # The paper's numbers, for the side-by-side columns (its Tables 5, 6 and 1: YQ21, YQ-South, YQ-South-Part).
 PAPER = {
@@ -240,9 +241,7 @@ def _standard_view(predictor, img, row, score, threshold):
     if not pos[c]:
         return
     size = predictor.model.cfg.view_size
-    h, w = img.shape[:2]
-    x0 = int(np.clip(round(entry[c]["u"] - size / 2), 0, w - size))
-    y0 = h - size
+    x0, y0 = standard_view(img.shape[:2], PartialLabel(c, entry[c]["u"], entry[c]["v"], entry[c]["distance_m"]), size)
     view = np.ascontiguousarray(img[y0:y0 + size, x0:x0 + size])
     att, dist, top1, layout = predictor(view)
     preds = decode(att, dist, layout, threshold)

@@ -71,13 +71,24 @@ class View:
         return (self.x0, self.y0, self.x0 + self.size, self.y0 + self.size)
 
 
+def centred_start(centre: float, length: int, extent: int) -> int:
+    """First pixel of a run of `length` pixels centred on `centre`, kept inside [0, extent).
+
+    Pixel centres are at integers (as u = W - 1 - u mirrors them), so the run's exact start is
+    centre - (length - 1) / 2.  A tie rounds away from the middle of the extent: the run of a
+    mirrored centre is then exactly the mirrored run (a plain round() was a pixel off on half of
+    them), except for a centred run when extent - length is odd, which no integer run can be."""
+    x = centre - (length - 1) / 2
+    x0 = np.floor(x + 0.5) if x >= (extent - length) / 2 else np.ceil(x - 0.5)
+    return int(np.clip(x0, 0, extent - length))
+
+
 def zone_box(image_hw, u: float, v: float, zone_hw=(90, 160)) -> tuple:
     """(x0, y0, x1, y1) of the zone centred on (u, v), shifted to lie inside the image (a centre
     near the border would otherwise give a zone no view can hold)."""
     h, w = image_hw
     zh, zw = zone_hw
-    zx0 = int(np.clip(round(u - zw / 2), 0, w - zw))
-    zy0 = int(np.clip(round(v - zh / 2), 0, h - zh))
+    zx0, zy0 = centred_start(u, zw, w), centred_start(v, zh, h)
     return (zx0, zy0, zx0 + zw, zy0 + zh)
 
 
@@ -121,8 +132,9 @@ def outside_zone_cells(zone_xyxy, view_size: int, stride: int, offset_xy, margin
 
 
 def standard_view(image_hw, label: PartialLabel, size: int = 224) -> tuple:
+    """(x0, y0) of the view centred on the label's u and reaching the image bottom."""
     h, w = image_hw
-    return int(np.clip(round(label.u - size / 2), 0, w - size)), h - size
+    return centred_start(label.u, size, w), h - size
 
 
 def positive_view(image_hw, label: PartialLabel, rng, size=224, zone_hw=(90, 160)) -> tuple:
