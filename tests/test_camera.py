@@ -31,3 +31,24 @@ def test_an_undistorted_camera_has_no_bound():
     assert cam.max_undistorted_radius() == float("inf")
     uv, valid = cam.project_base(ground_points_at(np.array([0.0, 30.0, -30.0, 60.0])))
     assert valid.tolist() == [True, True, True, False]  # 60 degrees is outside the 89-degree view
+
+
+def test_the_image_spans_half_a_pixel_past_the_outer_pixel_centres():
+    """Pixel centres at integers: [-0.5, W - 0.5) is the image, so a point and its mirror (the
+    camera looks straight ahead, principal point at (W - 1) / 2) are both in or both out, and
+    every point in rounds to a pixel of the image."""
+    w, h = 628, 314
+    cam = Camera(w, h, [[320, 0, (w - 1) / 2], [0, 320, (h - 1) / 2], [0, 0, 1]], rpy=[0.0, 0.12, 0.0])
+    for u, inside in [(-0.3, True), (-0.6, False), (w - 0.7, True), (w - 0.4, False)]:
+        ray = cam.pixel_rays_base(np.array([[u, 250.0]]))[0]
+        pt = cam.translation + 8.0 * ray
+        mirrored = pt * np.array([1.0, -1.0, 1.0])
+        (pu, _), = cam.project_base(pt[None])[0]
+        (mu, _), = cam.project_base(mirrored[None])[0]
+        assert abs(pu - u) < 1e-6 and abs(mu - (w - 1 - u)) < 1e-6
+        assert cam.project_base(pt[None])[1][0] == inside == cam.project_base(mirrored[None])[1][0], u
+        if inside:
+            assert 0 <= round(pu) <= w - 1
+    for v, inside in [(-0.3, True), (-0.6, False), (h - 0.7, True), (h - 0.4, False)]:
+        ray = cam.pixel_rays_base(np.array([[300.0, v]]))[0]
+        assert cam.project_base((cam.translation + 30.0 * ray)[None])[1][0] == inside, v
