@@ -74,8 +74,6 @@ class Capture:
                 continue
             self.counts["opens"] += 1
             self.camera = getattr(src, "camera", None)
-            if self.counts["opens"] > 1:
-                self.log(f"camera back: {src.name}")
             published = self.counts["published"]
             try:
                 self._read_loop(src)
@@ -105,11 +103,14 @@ class Capture:
                 self.counts["corrupt"] += 1
                 continue
             with self.cond:
+                back = self.state == "lost"  # back when frames come again, not when it reopens
                 self.counts["published"] += 1
                 self.latest = Frame(image, t, self.counts["published"], index)
                 self.last_good_time = t
                 self.state, self.error = "ok", ""
                 self.cond.notify_all()
+            if back:
+                self.log(f"camera back: {src.name}")
 
     # --- consumer side --------------------------------------------------------------------
     def wait_newer(self, seq: int, timeout: float):

@@ -334,4 +334,4 @@ def test_a_source_that_opens_but_never_reads_backs_off(tmp_path):
         cap.stop()
     # waits of 0.05, 0.1, 0.2, 0.2 ...: a handful of opens in 0.5 s, not thousands
     assert cap.state == "lost" and 2 <= cap.counts["opens"] <= 6, cap.counts
-    assert sum("camera back" in m for m in logs) <= 5
+    assert not any("camera back" in m for m in logs)  # it opened, but no frame came back
