@@ -12,9 +12,9 @@ int8 file runs 27 % faster that way (bench/bench_int8_head.py, docs/benchmarks.m
 QuantizeLinear sits after them.
 
 Calibration frames are read from the drives (runtime.drivelog.read_drive), spread evenly over
-all their frames and resized to the declared input size by the robot's own rule
-(runtime.preprocess.resize_to, which the int8 gate's OnnxPredictor uses too), then fed in the
-file's own input format.
+all their frames and brought to the declared input size by the robot's own default rule
+(runtime.preprocess.robot_input: centre-crop to the input's aspect, then resize; the int8
+gate's OnnxPredictor uses it too), then fed in the file's own input format.
 
 The gate: direction-level accuracy (train.metrics.CompleteAffordanceScore, the shared decoder
 runtime.decode.decode, truth.jsonl) of the fp32 and the int8 file on the evaluation drives,
@@ -29,7 +29,7 @@ from contextlib import contextmanager
 import numpy as np
 
 from runtime.errors import TraceNetError
-from runtime.preprocess import resize_to
+from runtime.preprocess import robot_input
 
 from .graph import STAGE_PREFIX
 
@@ -52,7 +52,7 @@ def calibration_frames(drive_paths, n: int, hw) -> list:
     if not index:
         raise TraceNetError(f"--calib {' '.join(map(str, drive_paths))}: no frames to calibrate with")
     picks = np.unique(np.linspace(0, len(index) - 1, min(n, len(index))).round().astype(int))
-    return [resize_to(index[k][0].image(index[k][1]), hw[1], hw[0]) for k in picks]
+    return [robot_input(index[k][0].image(index[k][1]), hw[1], hw[0]) for k in picks]
 
 
 def _reader(input_name, layout, frames):

@@ -65,6 +65,17 @@ def apply_plan(frame: np.ndarray, plan: Plan) -> np.ndarray:
     return np.ascontiguousarray(resize_to(img, plan.out_w, plan.out_h))
 
 
+def robot_input(img: np.ndarray, out_w: int, out_h: int) -> np.ndarray:
+    """A frame as the robot's default [camera] section feeds it to the model (no stereo half, no
+    crop, fit = "crop": centre-crop to the input's aspect, then resize_to): for frames off the
+    robot's path (int8 calibration and gate, the teacher), so they see what the robot sees.  A
+    frame of the input's aspect is only resized."""
+    from .config import CameraConfig
+
+    h, w = img.shape[:2]
+    return apply_plan(img, make_plan(w, h, CameraConfig(), out_w, out_h))
+
+
 def pinhole(width: int, height: int, hfov_deg: float) -> Camera:
     """A distortion-free camera with this horizontal field of view, default mounting.
 

@@ -247,6 +247,18 @@ def test_mirror_average_moves_each_max_to_the_mean_of_the_image_and_its_mirror(c
         flat = fused[0].reshape(len(swap), -1)
         assert (flat.argmax(axis=1) == att[0].reshape(len(swap), -1).argmax(axis=1)).all()
         np.testing.assert_allclose(fused_dist, dist, atol=1e-4)
+    # `tracenet evaluate CKPT --mirror-average` scores what this file outputs; a plain checkpoint
+    # what the plain file does; an ONNX file with the flag is refused (its graph decides)
+    from train.evaluate import load_predictor
+
+    img = verify.probe_frame((314, 628), seed=3)
+    for flag, sess in [(True, mirrored), (False, plain)]:
+        att_t, dist_t, _, _ = load_predictor(ckpt, 1, mirror_average=flag)(img)
+        att_o, dist_o = sess.run(img)
+        np.testing.assert_allclose(att_t, att_o[0], atol=1e-4)
+        np.testing.assert_allclose(dist_t, dist_o[0], atol=1e-4)
+    with pytest.raises(ValueError, match="scored as it was exported"):
+        load_predictor(out, 1, mirror_average=True)
 
 
 def test_a_larger_view_exports_and_is_checked_at_its_own_sizes(tmp_path):

@@ -196,6 +196,22 @@ def test_capture_retries_until_the_camera_appears(tmp_path):
 
 
 # --- preprocessing ------------------------------------------------------------------------
+def test_frames_off_the_robot_path_are_fed_as_the_robots_default_camera_feeds_them():
+    """runtime.preprocess.robot_input (int8 calibration and gate, the teacher) is the daemon's
+    Preprocessor under a default [camera]: a same-aspect frame only resized, a frame 0.6 % wider
+    than the input trimmed at the sides first (a plain resize would squeeze it)."""
+    from runtime.preprocess import resize_to, robot_input
+
+    rng = np.random.default_rng(0)
+    same = rng.integers(0, 255, (628, 1256, 3), dtype=np.uint8)
+    np.testing.assert_array_equal(robot_input(same, 628, 314), resize_to(same, 628, 314))
+    wide = rng.integers(0, 255, (314, 632, 3), dtype=np.uint8)
+    got = robot_input(wide, 628, 314)
+    np.testing.assert_array_equal(got, Preprocessor(CameraConfig(), 628, 314)(wide))
+    np.testing.assert_array_equal(got, wide[:, 2:630])
+    assert not np.array_equal(got, resize_to(wide, 628, 314))
+
+
 def test_stereo_left_half_and_crop_to_aspect():
     cfg = CameraConfig(stereo_side_by_side=True)
     frame = np.zeros((376, 1344, 3), np.uint8)

@@ -20,7 +20,7 @@ import numpy as np
 from runtime.decode import decode
 from runtime.drivelog import read_drive
 from runtime.files import atomic_path, atomic_write_text
-from runtime.preprocess import resize_to
+from runtime.preprocess import robot_input
 from runtime.temporal import TemporalFilter
 from train.metrics import (CompleteAffordanceScore, StandardViewScore, complete_table_markdown,
                            demonstration_table_markdown, standard_table_markdown, switch_table_markdown,
@@ -37,7 +37,7 @@ PAPER = {
 class TorchPredictor:
     """A checkpoint on the CPU: frame (BGR uint8) -> (attention (K,h,w), distance (K,hd,wd), top1)."""
 
-    def __init__(self, checkpoint, threads: int = 0):
+    def __init__(self, checkpoint, threads: int = 0, mirror_average: bool = False):
         import torch
 
         from train.checkpoint import load_checkpoint
@@ -47,6 +47,9 @@ class TorchPredictor:
         self.torch = torch
         self.model, self.cfg, _ = load_checkpoint(checkpoint)
         self.model.eval()
+        # as `tracenet export --mirror-average` exports it (TraceNet.mirror_average); top-1 (the
+        # standard-view table only) stays the plain net's, which the file does not output
+        self.model.mirror_average = bool(mirror_average)
         self.classes = tuple(self.cfg.classes)
         self.stride = self.model.stride
         self._layouts = {}
@@ -60,9 +63,13 @@ class TorchPredictor:
         from train.dataset import to_tensor
 
         with self.torch.no_grad():
-            out = self.model(to_tensor([image_bgr], self.cfg.mean, self.cfg.std))
-        att = out.get("decoded", out["attention"])   # what the exported file outputs (centre head)
-        return (att[0].numpy(), out["distance"][0].numpy(), out["top1"][0].numpy(),
+            x = to_tensor([image_bgr], self.cfg.mean, self.cfg.std)
+            out = self.model(x)
+            att = out.get("decoded", out["attention"])   # what the exported file outputs (centre head)
+            dist = out["distance"]
+            if self.model.mirror_average:
+                att, dist = self.model.infer(x)          # the exported graph's outputs
+        return (att[0].numpy(), dist[0].numpy(), out["top1"][0].numpy(),
                 self.layout(tuple(image_bgr.shape[:2])))
 
 
@@ -72,7 +79,8 @@ class OnnxPredictor:
     The file takes one input size.  resize=False (scoring against truth): a frame of another
     size is refused, because the decoded u, v are in the model's pixels and truth's in the
     frame's.  resize=True (existence only: the teacher, the int8 gate, which compares two
-    files on the same frames): the frame is stretched to the input size."""
+    files on the same frames): the frame is brought to the input size as the robot's default
+    [camera] does it (runtime.preprocess.robot_input: centre-crop to its aspect, then resize)."""
 
     def __init__(self, path, threads: int = 1, resize: bool = False):
         from runtime.inference import ModelSession
@@ -97,14 +105,19 @@ class OnnxPredictor:
         if image_bgr.shape[:2] != (s.height, s.width):
             if not self.resize:
                 self.check_size(image_bgr.shape[:2])
-            image_bgr = resize_to(image_bgr, s.width, s.height)   # as the robot's preprocessing
+            image_bgr = robot_input(image_bgr, s.width, s.height)   # as the robot's preprocessing
         att, dist = s.run(image_bgr)
         return att[0], dist[0], None, s.layout
 
 
-def load_predictor(model_path, threads: int = 0):
+def load_predictor(model_path, threads: int = 0, mirror_average: bool = False):
     p = str(model_path)
-    return OnnxPredictor(p, threads or 1) if p.endswith(".onnx") else TorchPredictor(p, threads)
+    if p.endswith(".onnx"):
+        if mirror_average:
+            raise ValueError(f"{p}: an ONNX file is scored as it was exported (mirror averaging is part of its "
+                             "graph: tracenet export --mirror-average); --mirror-average is for checkpoints (.pt)")
+        return OnnxPredictor(p, threads or 1)
+    return TorchPredictor(p, threads, mirror_average)
 
 
 def travel_m(drive) -> np.ndarray:
@@ -121,13 +134,17 @@ def _group(drive) -> str:
 
 
 def evaluate(model_path, drive_paths, out_dir, every: int = 1, threshold: float | None = None,
-             pictures: int = 6, threads: int = 0, progress: bool = True, temporal=None) -> dict:
+             pictures: int = 6, threads: int = 0, progress: bool = True, temporal=None,
+             mirror_average: bool = False) -> dict:
     """Score `model_path` on drives; write tables (Markdown + JSON) and pictures to out_dir.
+
+    mirror_average (checkpoints only): score the net as `tracenet export --mirror-average`
+    exports it.
 
     temporal: a runtime FilterConfig, to also score what the robot acts on: the daemon's k-of-n
     filter (runtime/temporal.py) fed every frame in order, at the drive's own times, and scored
     on the same frames as the per-frame table (so every frame is inferred, not every N-th)."""
-    predictor = load_predictor(model_path, threads)
+    predictor = load_predictor(model_path, threads, mirror_average)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     results, groups = {}, {}

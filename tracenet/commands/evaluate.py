@@ -18,6 +18,9 @@ def add_arguments(p):
     p.add_argument("--runtime-config", metavar="RUNTIME_TOML", default=None,
                    help="with --temporal: the [filter] (and a [model] threshold) of this runtime.toml "
                         "(default: the runtime's defaults)")
+    p.add_argument("--mirror-average", action="store_true",
+                   help="checkpoints only: score the net as `tracenet export --mirror-average` exports it "
+                        "(each frame and its mirror; twice the compute)")
     p.add_argument("--quiet", action="store_true")
 
 
@@ -45,7 +48,8 @@ def run(args) -> int:
             if threshold is None and rc.model.threshold >= 0:   # as the daemon decodes
                 threshold = rc.model.threshold
     results = evaluate(args.model, args.drives, args.out, every=args.every, threshold=threshold,
-                       threads=args.threads, progress=not args.quiet, temporal=temporal)
+                       threads=args.threads, progress=not args.quiet, temporal=temporal,
+                       mirror_average=args.mirror_average)
     print(render_markdown(results))
     print(f"tables and pictures: {args.out}")
     return 0
