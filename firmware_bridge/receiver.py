@@ -166,7 +166,9 @@ class Receiver:
                 return RxResult("out_of_range", name)
 
         kind = "ok"
-        outage = t.last_ok_ms is not None and now_ms - t.last_ok_ms >= t.spec.timeout_ms
+        # an outage check_timeouts() declared holds until a frame is accepted (as C's latch),
+        # even for a frame stamped before the last accepted one
+        outage = t.last_ok_ms is not None and (t.timed_out or now_ms - t.last_ok_ms >= t.spec.timeout_ms)
         if outage:
             self._mark_timeout(t)  # an outage that check_timeouts() did not see: count it once
         if t.last_counter is not None:

@@ -145,12 +145,13 @@ def _message_from_line(line):
                                  is_error_frame=bool(flags & 4))
 
 
-def python_rx(lines):
-    """What tracenet_harness rx does, with the Python Receiver and FailSafe."""
+def python_rx(lines, fresh=False):
+    """What tracenet_harness rx (fresh: rxf) does, with the Python Receiver and FailSafe."""
     rx, fs, out = Receiver(), FailSafe(), []
     for line in lines:
         if line.startswith("T "):
             now, verdict = int(line.split()[1]), "-"
+            rx.check_timeouts(now / 1000.0)   # the loop's tick, as the harness's
         else:
             now, msg = _message_from_line(line)
             r = rx.feed_at_ms(msg, now)
@@ -160,7 +161,8 @@ def python_rx(lines):
             elif r.ok and r.name == "Heartbeat":
                 fs.on_heartbeat(r.value)
         d = fs.decide(now)
-        out.append(f"{verdict} {protocol.DIRECTIONS.index(d.drive)} {d.reason}")
+        out.append(f"{verdict} {protocol.DIRECTIONS.index(d.drive)} {d.reason}"
+                   + (f" {int(rx.is_fresh('TurnCommand', now / 1000.0))}" if fresh else ""))
     return out
 
 
@@ -249,6 +251,9 @@ def test_c_rejects_the_same_frames_as_python(harness):
                         "counter_sync", "-"}
     reasons = {line.split()[2] for line in py_out}
     assert reasons == {"command", "heartbeat_fault", "no_command", "command_timeout", "commanded_stop"}
+    # and the TurnCommand's freshness after every line, both ways
+    c_fresh, py_fresh = harness("rxf", lines), python_rx(lines, fresh=True)
+    assert c_fresh == py_fresh and {line.split()[3] for line in py_fresh} == {"0", "1"}
 
 
 def test_stop_after_200_ms_without_a_valid_command(harness):
@@ -347,3 +352,29 @@ def test_a_tick_stamped_just_before_the_command_does_not_expire_it(harness):
     expected = ["ok 1 command", "- 1 command", "- 1 command", "- 1 command", "- 3 command_timeout"]
     assert harness("rx", lines) == expected
     assert python_rx(lines) == expected
+
+
+def test_an_outage_stays_an_outage_across_the_millisecond_wrap_for_the_receiver(harness):
+    # The receiver's own clock arithmetic wraps too: 2^32 ms after the last TurnCommand
+    # is_fresh read fresh again, and from 2^31 ms on the next frame was taken for one stamped
+    # early (no outage: a counter check against a sender long gone).  The loop's tick latches
+    # the outage (tracenet_rx_check_timeouts, Python's check_timeouts), so C agrees with Python.
+    wrap = 2 ** 32
+    left = frames.turn_command("left", 5, 0.9, 3, True, 0)
+    lines = [_line(10, left), "T 100", "T 300", f"T {2 ** 31 + 100}", f"T {10 + wrap}", f"T {100 + wrap}",
+             _line(150 + wrap, frames.turn_command("right", 5, 0.9, 5, True, 10)),   # 10 steps on: a new sender
+             f"T {200 + wrap}"]
+    expected = ["ok 1 command 1", "- 1 command 1", "- 3 command_timeout 0", "- 3 command_timeout 0",
+                "- 3 command_timeout 0", "- 3 command_timeout 0", "ok 2 command 1", "- 2 command 1"]
+    assert harness("rxf", lines) == expected
+    assert python_rx(lines, fresh=True) == expected
+
+
+def test_a_declared_outage_holds_for_a_frame_stamped_before_the_last_accepted_one(harness):
+    # Once the loop has declared the outage (the fail-safe stopped), a frame stamped before the
+    # last accepted one starts the sequence over as any frame after an outage does, in C and Python.
+    lines = [_line(1000, frames.turn_command("left", 5, 0.9, 3, True, 0)), "T 1300",
+             _line(999, frames.turn_command("right", 5, 0.9, 5, True, 10))]
+    expected = ["ok 1 command 1", "- 3 command_timeout 0", "ok 2 command 1"]
+    assert harness("rxf", lines) == expected
+    assert python_rx(lines, fresh=True) == expected

@@ -59,6 +59,18 @@ void tracenet_e2e_state_init(tracenet_e2e_state_t *state)
     state->have_ok = false;
     state->last_ok_ms = 0u;
     state->sync_pending = false;
+    state->timed_out = false;
+}
+
+bool tracenet_e2e_check_timeout(tracenet_e2e_state_t *state, uint32_t now_ms, uint32_t timeout_ms)
+{
+    uint32_t elapsed = (uint32_t)(now_ms - state->last_ok_ms);
+
+    if (!state->have_ok || state->timed_out || elapsed < timeout_ms || elapsed >= 0x80000000u) {
+        return false;
+    }
+    state->timed_out = true;
+    return true;
 }
 
 tracenet_rx_status_t tracenet_e2e_check_sequence(tracenet_e2e_state_t *state, uint8_t counter,
@@ -72,7 +84,8 @@ tracenet_rx_status_t tracenet_e2e_check_sequence(tracenet_e2e_state_t *state, ui
     /* A frame stamped before the last accepted one (an interrupt's stamp against the loop's
        clock, two FIFOs drained in priority order) wraps elapsed to >= 2^31: no outage, as the
        fail-safe reads it, or a stale frame would skip the counter check. */
-    bool outage = state->have_ok && elapsed >= timeout_ms && elapsed < 0x80000000u;
+    bool outage = state->have_ok
+        && (state->timed_out || (elapsed >= timeout_ms && elapsed < 0x80000000u));
 
     if (state->have_counter) {
         uint8_t delta = (uint8_t)((counter + (TRACENET_E2E_COUNTER_MAX + 1u) - state->last_counter)
@@ -100,6 +113,7 @@ tracenet_rx_status_t tracenet_e2e_check_sequence(tracenet_e2e_state_t *state, ui
         }
     }
     state->sync_pending = false;
+    state->timed_out = false;
     state->have_counter = true;
     state->last_counter = counter;
     if (state->have_ok) {

@@ -59,6 +59,19 @@ tracenet_rx_status_t tracenet_rx_frame(tracenet_rx_t *rx, uint32_t frame_id, uin
     return status;
 }
 
+unsigned tracenet_rx_check_timeouts(tracenet_rx_t *rx, uint32_t now_ms)
+{
+    unsigned i;
+    unsigned began = 0u;
+
+    for (i = 0u; i < TRACENET_PROTOCOL_MESSAGES; i++) {
+        if (tracenet_e2e_check_timeout(&rx->e2e[i], now_ms, tracenet_protocol_messages[i].timeout_ms)) {
+            began++;
+        }
+    }
+    return began;
+}
+
 bool tracenet_rx_is_fresh(const tracenet_rx_t *rx, int index, uint32_t now_ms)
 {
     const tracenet_e2e_state_t *s;
@@ -67,6 +80,6 @@ bool tracenet_rx_is_fresh(const tracenet_rx_t *rx, int index, uint32_t now_ms)
         return false;
     }
     s = &rx->e2e[index];
-    return s->have_ok
+    return s->have_ok && !s->timed_out
         && (uint32_t)(now_ms - s->last_ok_ms) < tracenet_protocol_messages[index].timeout_ms;
 }

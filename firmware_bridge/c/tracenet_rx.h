@@ -27,9 +27,15 @@ tracenet_rx_status_t tracenet_rx_frame(tracenet_rx_t *rx, uint32_t frame_id, uin
                                        const uint8_t *data, size_t len, uint32_t now_ms,
                                        int *index_out);
 
-/* True when message `index` had an accepted frame within its timeout.  A query, not a stop rule:
-   the uint32 millisecond difference wraps, so after 2^32 ms (49.7 days) with no accepted frame it
-   reads fresh again for one timeout.  Stop on tracenet_failsafe_decide, which latches. */
+/* Latch the timeout of every message whose last accepted frame is RxTimeoutMs old (Python:
+   Receiver.check_timeouts; a message never received is not counted here, having no start time).
+   Returns the number of outages that began since the last call (each counted once).  Call it
+   every loop: the latch is what keeps an outage an outage across the 49.7-day uint32 wrap. */
+unsigned tracenet_rx_check_timeouts(tracenet_rx_t *rx, uint32_t now_ms);
+
+/* True when message `index` had an accepted frame within its timeout and no outage is latched
+   since.  Without tracenet_rx_check_timeouts in the loop the uint32 millisecond difference wraps:
+   after 2^32 ms (49.7 days) with no accepted frame it would read fresh again for one timeout. */
 bool tracenet_rx_is_fresh(const tracenet_rx_t *rx, int index, uint32_t now_ms);
 
 #endif

@@ -9,8 +9,9 @@
  *       Heartbeat state camera_lost stale_frame model_error overrun can_error rate counter
  *       NavigatorIntent direction counter
  *   tracenet_harness rx     line: NOW_MS ID_HEX FLAGS HEX|-   (a frame; flags 1 ext, 2 rtr, 4 err)
- *                           or:   T NOW_MS                   (no frame, just decide)
+ *                           or:   T NOW_MS                   (no frame: check timeouts, decide)
  *                           -> "<verdict> <drive> <reason>" (verdict "-" for T lines)
+ *   tracenet_harness rxf    as rx, -> "<verdict> <drive> <reason> <TurnCommand fresh 0|1>"
  */
 #include <stdio.h>
 #include <stdlib.h>
@@ -143,7 +144,7 @@ static int pack_line(char *line)
     return 0;
 }
 
-static int rx_line(char *line, tracenet_rx_t *rx, tracenet_failsafe_t *fs)
+static int rx_line(char *line, tracenet_rx_t *rx, tracenet_failsafe_t *fs, bool with_fresh)
 {
     unsigned long now_ms, frame_id;
     unsigned flags;
@@ -156,6 +157,7 @@ static int rx_line(char *line, tracenet_rx_t *rx, tracenet_failsafe_t *fs)
         if (sscanf(line + 1, "%lu", &now_ms) != 1) {
             return -1;
         }
+        (void)tracenet_rx_check_timeouts(rx, (uint32_t)now_ms);   /* the loop's tick */
     } else {
         uint8_t data[64];
         size_t len;
@@ -184,7 +186,12 @@ static int rx_line(char *line, tracenet_rx_t *rx, tracenet_failsafe_t *fs)
         }
     }
     drive = tracenet_failsafe_decide(fs, (uint32_t)now_ms, &reason);
-    printf("%s %u %s\n", verdict, (unsigned)drive, tracenet_failsafe_reason_name(reason));
+    if (with_fresh) {
+        printf("%s %u %s %d\n", verdict, (unsigned)drive, tracenet_failsafe_reason_name(reason),
+               tracenet_rx_is_fresh(rx, (int)TRACENET_TURN_COMMAND_INDEX, (uint32_t)now_ms) ? 1 : 0);
+    } else {
+        printf("%s %u %s\n", verdict, (unsigned)drive, tracenet_failsafe_reason_name(reason));
+    }
     return 0;
 }
 
@@ -208,10 +215,10 @@ int main(int argc, char **argv)
             printf("%02x\n", tracenet_crc8_sae_j1850(data, len));
         } else if (strcmp(mode, "pack") == 0) {
             rc = pack_line(line);
-        } else if (strcmp(mode, "rx") == 0) {
-            rc = rx_line(line, &rx, &fs);
+        } else if (strcmp(mode, "rx") == 0 || strcmp(mode, "rxf") == 0) {
+            rc = rx_line(line, &rx, &fs, strcmp(mode, "rxf") == 0);
         } else {
-            fprintf(stderr, "usage: %s crc|pack|rx < lines\n", argv[0]);
+            fprintf(stderr, "usage: %s crc|pack|rx|rxf < lines\n", argv[0]);
             return 2;
         }
         if (rc != 0) {
