@@ -29,22 +29,28 @@ class FailSafe:
         self.last_valid_ms: int | None = None
         self.command: TurnCommand | None = None
         self.heartbeat_fault = False
+        self.expired = False  # latched by decide() until the next valid command, as in C
 
     def on_turn_command(self, now_ms: int, command: TurnCommand):
         """An accepted turn command; an invalid one does not refresh the timer."""
         if command.valid:
             self.last_valid_ms = now_ms
             self.command = command
+            self.expired = False
 
     def on_heartbeat(self, heartbeat: Heartbeat):
         self.heartbeat_fault = heartbeat.state == "fault"
 
     def decide(self, now_ms: int) -> Decision:
+        # Latch the timeout first (also under a heartbeat fault): once expired, a tick stamped
+        # earlier (an interrupt's stamp against the loop's clock) must not drive the command again.
+        if self.last_valid_ms is not None and now_ms - self.last_valid_ms >= self.command_timeout_ms:
+            self.expired = True
         if self.heartbeat_fault:
             return Decision("stop", "heartbeat_fault", self.command)
         if self.last_valid_ms is None:
             return Decision("stop", "no_command")
-        if now_ms - self.last_valid_ms >= self.command_timeout_ms:
+        if self.expired:
             return Decision("stop", "command_timeout", self.command)
         if self.command.direction == "stop":
             return Decision("stop", "commanded_stop", self.command)

@@ -166,8 +166,8 @@ class Receiver:
                 return RxResult("out_of_range", name)
 
         kind = "ok"
-        # an outage check_timeouts() declared holds until a frame is accepted (as C's latch),
-        # even for a frame stamped before the last accepted one
+        # a declared outage (by check_timeouts(), or seen here by an earlier frame) holds until a
+        # frame is accepted, even for a frame stamped before the last accepted one (as C's latch)
         outage = t.last_ok_ms is not None and (t.timed_out or now_ms - t.last_ok_ms >= t.spec.timeout_ms)
         if outage:
             self._mark_timeout(t)  # an outage that check_timeouts() did not see: count it once
@@ -221,9 +221,11 @@ class Receiver:
         return out
 
     def is_fresh(self, name: str, now: float | None = None) -> bool:
-        """True when ``name`` had an accepted frame within its timeout."""
+        """True when ``name`` had an accepted frame within its timeout and no outage was declared
+        since; a time before that frame is not fresh (as C, whose uint32 difference wraps there)."""
         t = self._by_name[name]
-        return t.last_ok_ms is not None and self._now_ms(now) - t.last_ok_ms < t.spec.timeout_ms
+        return (t.last_ok_ms is not None and not t.timed_out
+                and 0 <= self._now_ms(now) - t.last_ok_ms < t.spec.timeout_ms)
 
     def latest(self, name: str):
         """The last accepted value of ``name`` (a frames dataclass), or None."""

@@ -151,7 +151,9 @@ def python_rx(lines, fresh=False):
     for line in lines:
         if line.startswith("T "):
             now, verdict = int(line.split()[1]), "-"
-            rx.check_timeouts(now / 1000.0)   # the loop's tick, as the harness's
+            began = rx.check_timeouts(now / 1000.0)   # the loop's tick, as the harness's
+            if fresh:   # C counts the outages of messages received once (it has no start time)
+                verdict = f"-{sum(rx.age_s(name, now / 1000.0) is not None for name in began)}"
         else:
             now, msg = _message_from_line(line)
             r = rx.feed_at_ms(msg, now)
@@ -177,6 +179,8 @@ def _random_stream(rng, n):
     sent, lines, t = [], [], 1000
     for _ in range(n):
         t += rng.choice([0, 5, 10, 20, 40, 40, 40, 60]) if rng.random() > 0.02 else rng.randint(150, 450)
+        if rng.random() < 0.02:
+            t -= rng.randint(1, 3)   # stamped a little early (an interrupt's stamp, two FIFOs)
         if rng.random() < 0.1:
             lines.append(f"T {t}")
             continue
@@ -364,8 +368,8 @@ def test_an_outage_stays_an_outage_across_the_millisecond_wrap_for_the_receiver(
     lines = [_line(10, left), "T 100", "T 300", f"T {2 ** 31 + 100}", f"T {10 + wrap}", f"T {100 + wrap}",
              _line(150 + wrap, frames.turn_command("right", 5, 0.9, 5, True, 10)),   # 10 steps on: a new sender
              f"T {200 + wrap}"]
-    expected = ["ok 1 command 1", "- 1 command 1", "- 3 command_timeout 0", "- 3 command_timeout 0",
-                "- 3 command_timeout 0", "- 3 command_timeout 0", "ok 2 command 1", "- 2 command 1"]
+    expected = ["ok 1 command 1", "-0 1 command 1", "-1 3 command_timeout 0", "-0 3 command_timeout 0",
+                "-0 3 command_timeout 0", "-0 3 command_timeout 0", "ok 2 command 1", "-0 2 command 1"]
     assert harness("rxf", lines) == expected
     assert python_rx(lines, fresh=True) == expected
 
@@ -375,6 +379,28 @@ def test_a_declared_outage_holds_for_a_frame_stamped_before_the_last_accepted_on
     # last accepted one starts the sequence over as any frame after an outage does, in C and Python.
     lines = [_line(1000, frames.turn_command("left", 5, 0.9, 3, True, 0)), "T 1300",
              _line(999, frames.turn_command("right", 5, 0.9, 5, True, 10))]
-    expected = ["ok 1 command 1", "- 3 command_timeout 0", "ok 2 command 1"]
+    expected = ["ok 1 command 1", "-1 3 command_timeout 0", "ok 2 command 1"]
+    assert harness("rxf", lines) == expected
+    assert python_rx(lines, fresh=True) == expected
+    # ... also when the outage was seen by a frame it rejected, with no tick between (C saw it
+    # only at a tick; Python accepted the early frame and C called it out of order)
+    left = frames.turn_command("left", 5, 0.9, 3, True, 3)
+    lines = [_line(1000, left), _line(1300, left), _line(999, frames.turn_command("left", 5, 0.9, 3, True, 12))]
+    expected = ["ok 1 command 1", "counter_repeated 3 command_timeout 0", "ok 1 command 1"]
+    assert harness("rxf", lines) == expected
+    assert python_rx(lines, fresh=True) == expected
+
+
+def test_time_stamped_backwards_is_neither_an_outage_nor_fresh_nor_a_restart(harness):
+    # A tick 1 ms before the last frame is no time elapsed: it latches no outage (the next frame
+    # 9 counter steps on is out of order, not a new sender), and reads not fresh on both sides;
+    # once expired, a tick stamped earlier does not drive the command again (Python did).
+    lines = [_line(1000, frames.turn_command("left", 5, 0.9, 3, True, 3)), "T 999",
+             _line(1040, frames.turn_command("left", 5, 0.9, 3, True, 12))]
+    expected = ["ok 1 command 1", "-0 1 command 0", "counter_out_of_order 1 command 1"]
+    assert harness("rxf", lines) == expected
+    assert python_rx(lines, fresh=True) == expected
+    lines = [_line(1000, frames.turn_command("left", 5, 0.9, 3, True, 0)), "T 1300", "T 1100", "T 1310"]
+    expected = ["ok 1 command 1", "-1 3 command_timeout 0", "-0 3 command_timeout 0", "-0 3 command_timeout 0"]
     assert harness("rxf", lines) == expected
     assert python_rx(lines, fresh=True) == expected

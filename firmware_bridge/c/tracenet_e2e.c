@@ -87,6 +87,10 @@ tracenet_rx_status_t tracenet_e2e_check_sequence(tracenet_e2e_state_t *state, ui
     bool outage = state->have_ok
         && (state->timed_out || (elapsed >= timeout_ms && elapsed < 0x80000000u));
 
+    if (outage) {
+        state->timed_out = true; /* seen here first: latched even if this frame is rejected */
+    }
+
     if (state->have_counter) {
         uint8_t delta = (uint8_t)((counter + (TRACENET_E2E_COUNTER_MAX + 1u) - state->last_counter)
                                   % (TRACENET_E2E_COUNTER_MAX + 1u));

@@ -11,7 +11,8 @@
  *   tracenet_harness rx     line: NOW_MS ID_HEX FLAGS HEX|-   (a frame; flags 1 ext, 2 rtr, 4 err)
  *                           or:   T NOW_MS                   (no frame: check timeouts, decide)
  *                           -> "<verdict> <drive> <reason>" (verdict "-" for T lines)
- *   tracenet_harness rxf    as rx, -> "<verdict> <drive> <reason> <TurnCommand fresh 0|1>"
+ *   tracenet_harness rxf    as rx, -> "<verdict> <drive> <reason> <TurnCommand fresh 0|1>", where
+ *                           a T line's verdict is "-N", N the outages that began at that tick
  */
 #include <stdio.h>
 #include <stdlib.h>
@@ -150,6 +151,7 @@ static int rx_line(char *line, tracenet_rx_t *rx, tracenet_failsafe_t *fs, bool 
     unsigned flags;
     char hex[64];
     const char *verdict = "-";
+    char tick_verdict[16];
     tracenet_reason_t reason;
     uint8_t drive;
 
@@ -157,7 +159,12 @@ static int rx_line(char *line, tracenet_rx_t *rx, tracenet_failsafe_t *fs, bool 
         if (sscanf(line + 1, "%lu", &now_ms) != 1) {
             return -1;
         }
-        (void)tracenet_rx_check_timeouts(rx, (uint32_t)now_ms);   /* the loop's tick */
+        unsigned began = tracenet_rx_check_timeouts(rx, (uint32_t)now_ms);   /* the loop's tick */
+
+        if (with_fresh) {
+            snprintf(tick_verdict, sizeof(tick_verdict), "-%u", began);
+            verdict = tick_verdict;
+        }
     } else {
         uint8_t data[64];
         size_t len;
