@@ -125,16 +125,17 @@ def _evaluation_drives(calib, eval_drives, log, input_hw) -> list:
     if not calib:
         raise TraceNetError("--int8 needs calibration drives: --calib DRIVE...")
     for p in [*calib, *eval_drives]:
-        # calibration and the gate resize whole frames; the robot first crops a frame of another
-        # aspect ratio to the input's ([camera] fit = crop), so they would measure a geometry
-        # it never sees
+        # what a frame of another aspect becomes on the robot depends on its [camera] fit, crop
+        # and stereo settings, which the export cannot know (calibration and the gate apply the
+        # default centre-crop, runtime.preprocess.robot_input): they might measure a geometry
+        # this robot never sees
         cam = read_drive(p).camera
         want = input_hw[1] / input_hw[0]
         if abs(cam.width / cam.height - want) > 0.01 * want:
             raise TraceNetError(f"{p}: {cam.width}x{cam.height} frames, another aspect ratio than the input "
-                                f"{input_hw[1]}x{input_hw[0]}: int8 calibration and its accuracy gate resize whole "
-                                "frames, which the robot would crop first; use drives of the input's aspect ratio, "
-                                "or export at theirs (--input-size)")
+                                f"{input_hw[1]}x{input_hw[0]}: what the robot makes of such frames depends on its [camera] "
+                                "fit / crop settings, which int8 calibration and its accuracy gate cannot know; use "
+                                "drives of the input's aspect ratio, or export at theirs (--input-size)")
     for p in eval_drives:
         if read_drive(p).truth is None:
             raise TraceNetError(f"{p}: no truth.jsonl to measure the int8 accuracy on (--eval-drive)")

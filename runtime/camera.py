@@ -108,9 +108,10 @@ class Camera:
         u = self.K[0, 0] * xd + self.K[0, 1] * yd + self.K[0, 2]
         v = self.K[1, 1] * yd + self.K[1, 2]
         uv = np.stack([u, v], axis=1)
-        # pixel centres are at integers (resized_K), so the image spans [-0.5, width - 0.5):
-        # a point and its mirror through the principal point are then both in or both out
-        inside = (u >= -0.5) & (u < self.width - 0.5) & (v >= -0.5) & (v < self.height - 0.5)
+        # pixel centres are at integers (resized_K), so the image spans -0.5 .. width - 0.5; open
+        # at both ends, so a point and its mirror through the principal point are both in or
+        # both out, and a point in rounds to a pixel of the image
+        inside = (u > -0.5) & (u < self.width - 0.5) & (v > -0.5) & (v < self.height - 0.5)
         # past the radius where the distortion polynomial turns back, points far outside the
         # field of view fold into the image (KITTI's D_02: 55-60 degrees off-axis lands inside)
         in_model = xn * xn + yn * yn < self.max_undistorted_radius() ** 2

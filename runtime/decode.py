@@ -53,6 +53,9 @@ def distance_column(u: float, layout: ModelLayout, n_cols: int) -> int:
     (at 628 px column 26's view would hang 12 px off the image; the sampler's is 4 px from 25's)."""
     d = layout.distance
     last = min(n_cols - 1, int((layout.input.width - d.window[1]) // d.stride))
+    # window / 2, not (window - 1) / 2 (the window's pixel-centre middle, 16 j + 111.5), on
+    # purpose: a decoded centre 16 k + 7.5 lies exactly between two windows' middles, and the
+    # half pixel breaks that tie the same way (to the left one) for every column
     return int(np.clip(np.round((u - d.window[1] / 2.0) / d.stride), 0, max(last, 0)))
 
 

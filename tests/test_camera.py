@@ -34,7 +34,7 @@ def test_an_undistorted_camera_has_no_bound():
 
 
 def test_the_image_spans_half_a_pixel_past_the_outer_pixel_centres():
-    """Pixel centres at integers: [-0.5, W - 0.5) is the image, so a point and its mirror (the
+    """Pixel centres at integers: (-0.5, W - 0.5) is the image, so a point and its mirror (the
     camera looks straight ahead, principal point at (W - 1) / 2) are both in or both out, and
     every point in rounds to a pixel of the image."""
     w, h = 628, 314

@@ -188,3 +188,24 @@ def test_cli_refuses_a_negative_distance_limit(tmp_path, capsys):
     ckpt = tiny_checkpoint(tmp_path / "t.pt")
     assert main(["export", str(ckpt), "--out", str(tmp_path / "m.onnx"), "--int8", "--max-distance-increase", "-1"]) == 1
     assert capsys.readouterr().err.startswith("error: --max-distance-increase must be 0 or more metres, got -1")
+
+
+def test_calibration_and_the_gate_see_frames_as_the_robot_does(tmp_path):
+    """A drive 0.6 % wider than the input (inside the 1 % aspect check): its calibration frames
+    and the gate's / teacher's predictor input are the robot's default centre crop, not a squeeze."""
+    import cv2
+
+    from export.quantize import calibration_frames
+    from tests.model_factory import save_model
+    from train.evaluate import OnnxPredictor
+
+    drive = write_painted_drive(tmp_path / "wide", [{"left": (100, 200)}, {"right": (520, 200)}], width=632, height=314)
+    frames = calibration_frames([drive], 2, (314, 628))
+    first = cv2.imread(str(sorted((drive / "images").iterdir())[0]))
+    assert first.shape == (314, 632, 3) and len(frames) == 2
+    np.testing.assert_array_equal(frames[0], first[:, 2:630])
+    model = save_model(tmp_path / "m.onnx")
+    att, dist, _, _ = OnnxPredictor(model, 1, resize=True)(first)
+    want_att, want_dist = ModelSession(model, threads=1, warmup_runs=0).run(np.ascontiguousarray(first[:, 2:630]))
+    np.testing.assert_array_equal(att, want_att[0])
+    np.testing.assert_array_equal(dist, want_dist[0])

@@ -43,3 +43,19 @@ def test_the_probe_would_see_torch():
                        timeout=120)
     assert r.returncode == 0, r.stderr
     assert "torch" in json.loads(r.stdout.strip().splitlines()[-1])["torch"]
+
+
+def test_scoring_an_onnx_file_loads_no_torch(tmp_path):
+    """`tracenet evaluate MODEL.onnx` (and the benches that score exported files) run where torch
+    is not installed: the ONNX path of train.evaluate imports none of the torch modules."""
+    from tests.model_factory import save_model, write_painted_drive
+
+    model = save_model(tmp_path / "m.onnx")
+    drive = write_painted_drive(tmp_path / "d", [{"straight": (314, 150)}, {"left": (100, 200)}])
+    probe = ("import sys, json\nfrom train.evaluate import evaluate\n"
+             f"evaluate({str(model)!r}, [{str(drive)!r}], {str(tmp_path / 'ev')!r}, progress=False)\n"
+             "print(json.dumps(sorted(m for m in sys.modules if m == 'torch' or m.startswith('torch.'))))")
+    r = subprocess.run([sys.executable, "-c", probe], cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout.strip().splitlines()[-1]) == []
+    assert (tmp_path / "ev" / "evaluation.json").exists()

@@ -64,7 +64,7 @@ def test_zone_masks_move_with_the_jitter_and_the_mirror():
     """The outside-zone mask of an S / P view is the one of the 160 x 90 zone around the view's
     own (moved, mirrored) attention centre: centres half-way between pixels (whose mirrors are
     too) away from the borders, so the zone's pixels are exactly centre - 79.5 ... centre + 79.5
-    (and 44.5 down and up): the box centre - (79.5, 44.5) to centre + (80.5, 45.5)."""
+    (and 44.5 down and up), whose outer edges are centre -/+ (80, 45)."""
     rng = np.random.default_rng(0)
     exs = [Example(0, i, PartialLabel(c, rng.integers(100, 250) + 0.5, rng.integers(150, 260) + 0.5, 5.0))
            for i, c in enumerate((0, 1, 2) * 4)]
@@ -78,7 +78,7 @@ def test_zone_masks_move_with_the_jitter_and_the_mirror():
             if int(t["centre_cls"][i]) < 0:
                 continue
             cx, cy = (float(v) for v in t["centre_xy"][i])
-            expect = outside_zone_cells((cx - 79.5, cy - 44.5, cx + 80.5, cy + 45.5), 224, 16, (7.5, 7.5), 16.0)
+            expect = outside_zone_cells((cx - 80, cy - 45, cx + 80, cy + 45), 224, 16, (7.5, 7.5), 16.0)
             np.testing.assert_array_equal(t["out_mask"][i].numpy().astype(bool), expect, err_msg=kinds[i])
             checked += 1
     assert checked > 40

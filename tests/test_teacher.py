@@ -80,5 +80,18 @@ def test_student_trains_on_cached_teacher_scores(tmp_path, monkeypatch):
     monkeypatch.setattr(teacher, "score_drive", lambda *a, **k: pytest.fail("scored again"))
     train(TrainConfig(out=str(tmp_path / "student"), teacher=str(onnx_path), full_frames=2, batch_size=0,
                       **base), overwrite=True, progress=False)   # the cache stays
+    # ... but not a cache its frames reached another way (files written before the robot's crop
+    # rule have no "preprocess" entry: they were stretched)
+    cache = tmp_path / "student" / teacher.CACHE
+    with np.load(cache) as z:
+        old = {k: z[k] for k in z.files if k != "preprocess"}
+    np.savez(cache, **old)
+    rescored = []
+    monkeypatch.setattr(teacher, "score_drive", lambda p, d, c, bar=None: rescored.append(d) or np.zeros((len(d), len(c))))
+    teacher.teacher_scores(onnx_path, [read_drive(tmp_path / "drive_0")], CLASSES, tmp_path / "student",
+                           threads=1, show_progress=False)
+    assert len(rescored) == 1
+    with np.load(cache) as z:
+        assert str(z["preprocess"]) == teacher.PREPROCESS
     with pytest.raises(ValueError, match="--teacher sets the targets of whole frames"):
         train(TrainConfig(out=str(tmp_path / "x"), teacher=str(onnx_path), batch_size=4, **base), progress=False)

@@ -312,7 +312,9 @@ class ViewSampler:
             zone = None
             if self.zone_negatives is not None and view.targets["cls"] >= 0:   # S / P views
                 zx0, zy0, zx1, zy1 = safe_zone(img.shape[:2], label, self.zone_hw)
-                zone = np.array([[zx0, zy0], [zx1, zy0], [zx0, zy1], [zx1, zy1]], float) - (view.x0, view.y0)
+                # the zone's outer pixel edges (pixel centres at integers, as the cells' 16 j + 7.5
+                # are): its pixels zx0 .. zx1 - 1 span zx0 - 0.5 .. zx1 - 0.5, symmetric under the mirror
+                zone = np.array([[zx0, zy0], [zx1, zy0], [zx0, zy1], [zx1, zy1]], float) - (view.x0 + 0.5, view.y0 + 0.5)
             # the assigned class's attention centre, a point that moves with the pixels like the zone
             centre = None
             if view.targets["cls"] >= 0 and label.cls in self.centres:
@@ -340,7 +342,7 @@ class ViewSampler:
                 outside.append(outside_zone_cells(box, self.size, stride, offset, margin))
             else:
                 outside.append(None)
-            inside = centre is not None and bool(np.all((centre >= 0) & (centre < self.size)))
+            inside = centre is not None and bool(np.all((centre > -0.5) & (centre < self.size - 0.5)))
             centres.append((centre[0], int(view.targets["cls"])) if inside else ((0.0, 0.0), -1))
             crops.append(np.ascontiguousarray(pixels))
             views.append(view)

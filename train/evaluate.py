@@ -25,7 +25,6 @@ from runtime.temporal import TemporalFilter
 from train.metrics import (CompleteAffordanceScore, StandardViewScore, complete_table_markdown,
                            demonstration_table_markdown, standard_table_markdown, switch_table_markdown,
                            truth_sets, truth_switch_distance)
-from train.views import PartialLabel, standard_view
 
 # The paper's numbers, for the side-by-side columns (its Tables 5, 6 and 1: YQ21, YQ-South, YQ-South-Part).
 PAPER = {
@@ -249,6 +248,8 @@ def render_markdown(results: dict) -> str:
 
 def _standard_view(predictor, img, row, score, threshold):
     """The demonstrated action's standard view (224, bottom of the image, centred on truth u)."""
+    from train.views import PartialLabel, standard_view   # checkpoints only: ONNX scoring loads no torch
+
     classes = predictor.classes
     action = row.get("action")
     if action not in classes:

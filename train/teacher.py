@@ -26,6 +26,9 @@ from runtime.decode import decode
 from runtime.files import atomic_path
 
 CACHE = "teacher-scores.npz"
+# how frames reach the teacher (OnnxPredictor(resize=True)); part of the cache key, so scores
+# computed under another rule are recomputed, not reused (before: a stretch to the input size)
+PREPROCESS = "robot_input"
 
 
 def file_digest(path) -> str:
@@ -62,7 +65,8 @@ def teacher_scores(model_path, drives, classes, cache_dir, threads: int = 2, sho
     cache = Path(cache_dir) / CACHE
     if cache.exists():
         with np.load(cache) as z:
-            if str(z["digest"]) == digest and list(z["keys"]) == keys:
+            made_by = str(z["preprocess"]) if "preprocess" in z.files else "stretch"
+            if str(z["digest"]) == digest and list(z["keys"]) == keys and made_by == PREPROCESS:
                 return [z[f"d{i}"] for i in range(len(drives))]
     predictor = OnnxPredictor(model_path, threads, resize=True)  # probabilities only
     missing = [c for c in classes if c not in predictor.classes]
@@ -78,7 +82,8 @@ def teacher_scores(model_path, drives, classes, cache_dir, threads: int = 2, sho
         bar.close()
     with atomic_path(cache, suffix=".npz") as tmp:
         with open(tmp, "wb") as f:
-            np.savez(f, digest=digest, keys=np.array(keys), **{f"d{i}": s for i, s in enumerate(scores)})
+            np.savez(f, digest=digest, keys=np.array(keys), preprocess=PREPROCESS,
+                     **{f"d{i}": s for i, s in enumerate(scores)})
     return scores
 
 

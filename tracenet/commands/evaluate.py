@@ -20,7 +20,8 @@ def add_arguments(p):
                         "(default: the runtime's defaults)")
     p.add_argument("--mirror-average", action="store_true",
                    help="checkpoints only: score the net as `tracenet export --mirror-average` exports it "
-                        "(each frame and its mirror; twice the compute)")
+                        "(each frame and its mirror, plus the plain pass that gives top-1: three times the "
+                        "compute)")
     p.add_argument("--quiet", action="store_true")
 
 
