@@ -152,8 +152,8 @@ def python_rx(lines, fresh=False):
         if line.startswith("T "):
             now, verdict = int(line.split()[1]), "-"
             began = rx.check_timeouts(now / 1000.0)   # the loop's tick, as the harness's
-            if fresh:   # C counts the outages of messages received once (it has no start time)
-                verdict = f"-{sum(rx.age_s(name, now / 1000.0) is not None for name in began)}"
+            if fresh:   # outages that began at this tick, never-received messages included
+                verdict = f"-{len(began)}"
         else:
             now, msg = _message_from_line(line)
             r = rx.feed_at_ms(msg, now)
@@ -365,11 +365,14 @@ def test_an_outage_stays_an_outage_across_the_millisecond_wrap_for_the_receiver(
     # the outage (tracenet_rx_check_timeouts, Python's check_timeouts), so C agrees with Python.
     wrap = 2 ** 32
     left = frames.turn_command("left", 5, 0.9, 3, True, 0)
-    lines = [_line(10, left), "T 100", "T 300", f"T {2 ** 31 + 100}", f"T {10 + wrap}", f"T {100 + wrap}",
+    # (T 5000: every message never received has timed out too; the loop ticks far more often)
+    lines = [_line(10, left), "T 100", "T 300", "T 5000", f"T {2 ** 31 + 100}", f"T {10 + wrap}", f"T {100 + wrap}",
              _line(150 + wrap, frames.turn_command("right", 5, 0.9, 5, True, 10)),   # 10 steps on: a new sender
              f"T {200 + wrap}"]
-    expected = ["ok 1 command 1", "-0 1 command 1", "-1 3 command_timeout 0", "-0 3 command_timeout 0",
-                "-0 3 command_timeout 0", "-0 3 command_timeout 0", "ok 2 command 1", "-0 2 command 1"]
+    # the tick's count: outages that began, the messages never received among them (from first use)
+    expected = ["ok 1 command 1", "-0 1 command 1", "-4 3 command_timeout 0", "-2 3 command_timeout 0",
+                "-0 3 command_timeout 0", "-0 3 command_timeout 0", "-0 3 command_timeout 0", "ok 2 command 1",
+                "-0 2 command 1"]
     assert harness("rxf", lines) == expected
     assert python_rx(lines, fresh=True) == expected
 
@@ -379,7 +382,7 @@ def test_a_declared_outage_holds_for_a_frame_stamped_before_the_last_accepted_on
     # last accepted one starts the sequence over as any frame after an outage does, in C and Python.
     lines = [_line(1000, frames.turn_command("left", 5, 0.9, 3, True, 0)), "T 1300",
              _line(999, frames.turn_command("right", 5, 0.9, 5, True, 10))]
-    expected = ["ok 1 command 1", "-1 3 command_timeout 0", "ok 2 command 1"]
+    expected = ["ok 1 command 1", "-5 3 command_timeout 0", "ok 2 command 1"]
     assert harness("rxf", lines) == expected
     assert python_rx(lines, fresh=True) == expected
     # ... also when the outage was seen by a frame it rejected, with no tick between (C saw it
@@ -401,6 +404,6 @@ def test_time_stamped_backwards_is_neither_an_outage_nor_fresh_nor_a_restart(har
     assert harness("rxf", lines) == expected
     assert python_rx(lines, fresh=True) == expected
     lines = [_line(1000, frames.turn_command("left", 5, 0.9, 3, True, 0)), "T 1300", "T 1100", "T 1310"]
-    expected = ["ok 1 command 1", "-1 3 command_timeout 0", "-0 3 command_timeout 0", "-0 3 command_timeout 0"]
+    expected = ["ok 1 command 1", "-5 3 command_timeout 0", "-0 3 command_timeout 0", "-0 3 command_timeout 0"]
     assert harness("rxf", lines) == expected
     assert python_rx(lines, fresh=True) == expected

@@ -62,17 +62,6 @@ void tracenet_e2e_state_init(tracenet_e2e_state_t *state)
     state->timed_out = false;
 }
 
-bool tracenet_e2e_check_timeout(tracenet_e2e_state_t *state, uint32_t now_ms, uint32_t timeout_ms)
-{
-    uint32_t elapsed = (uint32_t)(now_ms - state->last_ok_ms);
-
-    if (!state->have_ok || state->timed_out || elapsed < timeout_ms || elapsed >= 0x80000000u) {
-        return false;
-    }
-    state->timed_out = true;
-    return true;
-}
-
 tracenet_rx_status_t tracenet_e2e_check_sequence(tracenet_e2e_state_t *state, uint8_t counter,
                                                  uint32_t now_ms, uint32_t timeout_ms,
                                                  uint8_t max_delta_counter)

@@ -42,7 +42,8 @@ typedef struct {
     bool have_ok;
     uint32_t last_ok_ms;   /* when the last frame was accepted */
     bool sync_pending;     /* after COUNTER_OUT_OF_ORDER: the next in-step frame only resynchronises */
-    bool timed_out;        /* latched by tracenet_e2e_check_timeout, cleared by an accepted frame */
+    bool timed_out;        /* an outage latched (tracenet_rx_check_timeouts, or seen by the sequence
+                              check), cleared by an accepted frame */
 } tracenet_e2e_state_t;
 
 /* AUTOSAR Crc_CalculateCRC8: init 0xFF, final XOR 0xFF; check value of "123456789" is 0x4B. */
@@ -59,12 +60,6 @@ bool tracenet_e2e_protect(uint16_t data_id, uint8_t *data, size_t len, uint8_t c
 
 void tracenet_e2e_state_init(tracenet_e2e_state_t *state);
 
-/* Latch the outage once timeout_ms passed since the last accepted frame (elapsed below 2^31 ms:
-   more is a stamp before that frame, no time at all); true when it latched now, once per outage.
-   Called at least once per 2^31 ms (24.8 days; every loop in practice), the outage then survives
-   the uint32 wrap: it holds until the next accepted frame, as the Python receiver's does. */
-bool tracenet_e2e_check_timeout(tracenet_e2e_state_t *state, uint32_t now_ms, uint32_t timeout_ms);
-
 /*
  * Counter sequence check of a frame whose CRC and contents already passed. Accepted
  * frames (OK, COUNTER_SKIPPED) update the state; COUNTER_OUT_OF_ORDER resynchronises on
@@ -73,7 +68,7 @@ bool tracenet_e2e_check_timeout(tracenet_e2e_state_t *state, uint32_t now_ms, ui
  * COUNTER_REPEATED changes nothing. After timeout_ms without an accepted frame any counter
  * but the last one and those of the last two accepted frames is accepted again (so neither a
  * frame repeated verbatim nor two in turn pass after the outage they cause); a frame stamped before the
- * last accepted one (elapsed >= 2^31 ms) is no outage, unless tracenet_e2e_check_timeout latched one.
+ * last accepted one (elapsed >= 2^31 ms) is no outage, unless one is latched (state->timed_out).
  */
 tracenet_rx_status_t tracenet_e2e_check_sequence(tracenet_e2e_state_t *state, uint8_t counter,
                                                  uint32_t now_ms, uint32_t timeout_ms,

@@ -10,6 +10,16 @@ void tracenet_rx_init(tracenet_rx_t *rx)
     for (i = 0u; i < (unsigned)TRACENET_RX_STATUS_COUNT; i++) {
         rx->counts[i] = 0u;
     }
+    rx->started = false;
+    rx->start_ms = 0u;
+}
+
+static void note_first_use(tracenet_rx_t *rx, uint32_t now_ms)
+{
+    if (!rx->started) {
+        rx->started = true;
+        rx->start_ms = now_ms;
+    }
 }
 
 static tracenet_rx_status_t check(tracenet_rx_t *rx, uint32_t frame_id, uint8_t flags,
@@ -53,7 +63,10 @@ tracenet_rx_status_t tracenet_rx_frame(tracenet_rx_t *rx, uint32_t frame_id, uin
                                        const uint8_t *data, size_t len, uint32_t now_ms,
                                        int *index_out)
 {
-    tracenet_rx_status_t status = check(rx, frame_id, flags, data, len, now_ms, index_out);
+    tracenet_rx_status_t status;
+
+    note_first_use(rx, now_ms);
+    status = check(rx, frame_id, flags, data, len, now_ms, index_out);
 
     rx->counts[status]++;
     return status;
@@ -64,8 +77,13 @@ unsigned tracenet_rx_check_timeouts(tracenet_rx_t *rx, uint32_t now_ms)
     unsigned i;
     unsigned began = 0u;
 
+    note_first_use(rx, now_ms);
     for (i = 0u; i < TRACENET_PROTOCOL_MESSAGES; i++) {
-        if (tracenet_e2e_check_timeout(&rx->e2e[i], now_ms, tracenet_protocol_messages[i].timeout_ms)) {
+        tracenet_e2e_state_t *s = &rx->e2e[i];
+        uint32_t elapsed = (uint32_t)(now_ms - (s->have_ok ? s->last_ok_ms : rx->start_ms));
+
+        if (!s->timed_out && elapsed >= tracenet_protocol_messages[i].timeout_ms && elapsed < 0x80000000u) {
+            s->timed_out = true;
             began++;
         }
     }

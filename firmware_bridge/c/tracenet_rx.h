@@ -18,6 +18,8 @@
 typedef struct {
     tracenet_e2e_state_t e2e[TRACENET_PROTOCOL_MESSAGES];
     uint32_t counts[TRACENET_RX_STATUS_COUNT]; /* frames per verdict */
+    bool started;      /* start_ms: the receiver's first use (a frame or a tick), from which a */
+    uint32_t start_ms; /* message never received times out, as in Python */
 } tracenet_rx_t;
 
 void tracenet_rx_init(tracenet_rx_t *rx);
@@ -27,10 +29,11 @@ tracenet_rx_status_t tracenet_rx_frame(tracenet_rx_t *rx, uint32_t frame_id, uin
                                        const uint8_t *data, size_t len, uint32_t now_ms,
                                        int *index_out);
 
-/* Latch the timeout of every message whose last accepted frame is RxTimeoutMs old (Python:
-   Receiver.check_timeouts; a message never received is not counted here, having no start time).
-   Returns the number of outages that began since the last call (each counted once).  Call it
-   every loop: the latch is what keeps an outage an outage across the 49.7-day uint32 wrap. */
+/* Latch the timeout of every message with no accepted frame for its RxTimeoutMs (a message never
+   received: since the receiver's first use), as Python's Receiver.check_timeouts.  An elapsed
+   time of 2^31 ms or more is a stamp before that frame, no time at all.  Returns the number of
+   outages that began since the last call (each counted once).  Call it every loop (at least once
+   per 24.8 days): the latch is what keeps an outage an outage across the 49.7-day uint32 wrap. */
 unsigned tracenet_rx_check_timeouts(tracenet_rx_t *rx, uint32_t now_ms);
 
 /* True when message `index` had an accepted frame within its timeout and no outage is latched
