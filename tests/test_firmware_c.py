@@ -164,8 +164,13 @@ def python_rx(lines, fresh=False):
                 fs.on_heartbeat(r.value)
         d = fs.decide(now)
         out.append(f"{verdict} {protocol.DIRECTIONS.index(d.drive)} {d.reason}"
-                   + (f" {int(rx.is_fresh('TurnCommand', now / 1000.0))}" if fresh else ""))
+                   + (f" {int(rx.is_fresh('TurnCommand', now / 1000.0))} {rx.counts['timeout']}" if fresh else ""))
     return out
+
+
+def _without_outages(out):
+    """rxf lines without their last field (the running outage count), for hand-written expectations."""
+    return [line.rsplit(" ", 1)[0] for line in out]
 
 
 def _reseal(msg, name, data):
@@ -373,8 +378,8 @@ def test_an_outage_stays_an_outage_across_the_millisecond_wrap_for_the_receiver(
     expected = ["ok 1 command 1", "-0 1 command 1", "-4 3 command_timeout 0", "-2 3 command_timeout 0",
                 "-0 3 command_timeout 0", "-0 3 command_timeout 0", "-0 3 command_timeout 0", "ok 2 command 1",
                 "-0 2 command 1"]
-    assert harness("rxf", lines) == expected
-    assert python_rx(lines, fresh=True) == expected
+    assert _without_outages(harness("rxf", lines)) == expected
+    assert _without_outages(python_rx(lines, fresh=True)) == expected
 
 
 def test_a_declared_outage_holds_for_a_frame_stamped_before_the_last_accepted_one(harness):
@@ -383,15 +388,15 @@ def test_a_declared_outage_holds_for_a_frame_stamped_before_the_last_accepted_on
     lines = [_line(1000, frames.turn_command("left", 5, 0.9, 3, True, 0)), "T 1300",
              _line(999, frames.turn_command("right", 5, 0.9, 5, True, 10))]
     expected = ["ok 1 command 1", "-5 3 command_timeout 0", "ok 2 command 1"]
-    assert harness("rxf", lines) == expected
-    assert python_rx(lines, fresh=True) == expected
+    assert _without_outages(harness("rxf", lines)) == expected
+    assert _without_outages(python_rx(lines, fresh=True)) == expected
     # ... also when the outage was seen by a frame it rejected, with no tick between (C saw it
     # only at a tick; Python accepted the early frame and C called it out of order)
     left = frames.turn_command("left", 5, 0.9, 3, True, 3)
     lines = [_line(1000, left), _line(1300, left), _line(999, frames.turn_command("left", 5, 0.9, 3, True, 12))]
     expected = ["ok 1 command 1", "counter_repeated 3 command_timeout 0", "ok 1 command 1"]
-    assert harness("rxf", lines) == expected
-    assert python_rx(lines, fresh=True) == expected
+    assert _without_outages(harness("rxf", lines)) == expected
+    assert _without_outages(python_rx(lines, fresh=True)) == expected
 
 
 def test_time_stamped_backwards_is_neither_an_outage_nor_fresh_nor_a_restart(harness):
@@ -401,9 +406,24 @@ def test_time_stamped_backwards_is_neither_an_outage_nor_fresh_nor_a_restart(har
     lines = [_line(1000, frames.turn_command("left", 5, 0.9, 3, True, 3)), "T 999",
              _line(1040, frames.turn_command("left", 5, 0.9, 3, True, 12))]
     expected = ["ok 1 command 1", "-0 1 command 0", "counter_out_of_order 1 command 1"]
-    assert harness("rxf", lines) == expected
-    assert python_rx(lines, fresh=True) == expected
+    assert _without_outages(harness("rxf", lines)) == expected
+    assert _without_outages(python_rx(lines, fresh=True)) == expected
     lines = [_line(1000, frames.turn_command("left", 5, 0.9, 3, True, 0)), "T 1300", "T 1100", "T 1310"]
     expected = ["ok 1 command 1", "-5 3 command_timeout 0", "-0 3 command_timeout 0", "-0 3 command_timeout 0"]
-    assert harness("rxf", lines) == expected
-    assert python_rx(lines, fresh=True) == expected
+    assert _without_outages(harness("rxf", lines)) == expected
+    assert _without_outages(python_rx(lines, fresh=True)) == expected
+
+
+def test_every_outage_is_counted_once_whoever_sees_it_first(harness):
+    # A TurnCommand outage seen first by a frame the sequence check rejects (a verbatim repeat
+    # after the gap) is latched there, so no later tick declares it; it is still counted once,
+    # in C's e2e[i].outages as in Python's "timeout" count.  (At T 1310 the four messages never
+    # received with timeouts of 200-300 ms time out too, at T 1700 the navigator intent's 500 ms
+    # and the TurnCommand's second outage, after the frame at 1400.)
+    left = frames.turn_command("left", 5, 0.9, 3, True, 3)
+    lines = [_line(1000, left), "T 1100", _line(1300, left), "T 1310", "T 1320",
+             _line(1400, frames.turn_command("left", 5, 0.9, 3, True, 5)), "T 1700"]
+    c_out, py_out = harness("rxf", lines), python_rx(lines, fresh=True)
+    assert c_out == py_out
+    assert [line.split()[0] for line in c_out] == ["ok", "-0", "counter_repeated", "-4", "-0", "ok", "-2"]
+    assert [int(line.split()[-1]) for line in c_out] == [0, 0, 1, 5, 5, 5, 7]

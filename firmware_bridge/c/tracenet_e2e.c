@@ -60,6 +60,7 @@ void tracenet_e2e_state_init(tracenet_e2e_state_t *state)
     state->last_ok_ms = 0u;
     state->sync_pending = false;
     state->timed_out = false;
+    state->outages = 0u;
 }
 
 tracenet_rx_status_t tracenet_e2e_check_sequence(tracenet_e2e_state_t *state, uint8_t counter,
@@ -76,8 +77,9 @@ tracenet_rx_status_t tracenet_e2e_check_sequence(tracenet_e2e_state_t *state, ui
     bool outage = state->have_ok
         && (state->timed_out || (elapsed >= timeout_ms && elapsed < 0x80000000u));
 
-    if (outage) {
-        state->timed_out = true; /* seen here first: latched even if this frame is rejected */
+    if (outage && !state->timed_out) {
+        state->timed_out = true; /* seen here first: latched (and counted) even if this frame is rejected */
+        state->outages++;
     }
 
     if (state->have_counter) {

@@ -44,6 +44,7 @@ typedef struct {
     bool sync_pending;     /* after COUNTER_OUT_OF_ORDER: the next in-step frame only resynchronises */
     bool timed_out;        /* an outage latched (tracenet_rx_check_timeouts, or seen by the sequence
                               check), cleared by an accepted frame */
+    uint32_t outages;      /* outages so far, each counted once, when it was latched */
 } tracenet_e2e_state_t;
 
 /* AUTOSAR Crc_CalculateCRC8: init 0xFF, final XOR 0xFF; check value of "123456789" is 0x4B. */

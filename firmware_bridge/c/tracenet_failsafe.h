@@ -36,7 +36,8 @@ typedef enum {
 
 typedef struct {
     bool have_command;
-    bool command_expired;  /* latched by decide() once the command ran out: survives the uint32 wrap */
+    bool command_expired;  /* latched by decide() once the command ran out: survives the uint32 wrap
+                              if decide() runs at least once per 2^31 - 1000 ms (every tick) */
     uint32_t last_valid_ms;
     uint8_t direction;
     bool heartbeat_fault;

@@ -67,7 +67,6 @@ tracenet_rx_status_t tracenet_rx_frame(tracenet_rx_t *rx, uint32_t frame_id, uin
 
     note_first_use(rx, now_ms);
     status = check(rx, frame_id, flags, data, len, now_ms, index_out);
-
     rx->counts[status]++;
     return status;
 }
@@ -84,6 +83,7 @@ unsigned tracenet_rx_check_timeouts(tracenet_rx_t *rx, uint32_t now_ms)
 
         if (!s->timed_out && elapsed >= tracenet_protocol_messages[i].timeout_ms && elapsed < 0x80000000u) {
             s->timed_out = true;
+            s->outages++;
             began++;
         }
     }

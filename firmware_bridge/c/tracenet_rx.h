@@ -32,8 +32,11 @@ tracenet_rx_status_t tracenet_rx_frame(tracenet_rx_t *rx, uint32_t frame_id, uin
 /* Latch the timeout of every message with no accepted frame for its RxTimeoutMs (a message never
    received: since the receiver's first use), as Python's Receiver.check_timeouts.  An elapsed
    time of 2^31 ms or more is a stamp before that frame, no time at all.  Returns the number of
-   outages that began since the last call (each counted once).  Call it every loop (at least once
-   per 24.8 days): the latch is what keeps an outage an outage across the 49.7-day uint32 wrap. */
+   outages this call declared (Python: their names); one that a frame saw first is latched and
+   counted there instead.  Every outage, whoever saw it first, is counted once in the message's
+   e2e[i].outages (Python: its "timeouts").  Call it every loop tick, and never 2^31 - 1000 ms or more
+   apart (24.8 days less a second): the latch is what keeps an outage an outage across the
+   49.7-day uint32 wrap, and a longer gap can step over the window [timeout, 2^31) it latches in. */
 unsigned tracenet_rx_check_timeouts(tracenet_rx_t *rx, uint32_t now_ms);
 
 /* True when message `index` had an accepted frame within its timeout and no outage is latched

@@ -11,8 +11,9 @@
  *   tracenet_harness rx     line: NOW_MS ID_HEX FLAGS HEX|-   (a frame; flags 1 ext, 2 rtr, 4 err)
  *                           or:   T NOW_MS                   (no frame: check timeouts, decide)
  *                           -> "<verdict> <drive> <reason>" (verdict "-" for T lines)
- *   tracenet_harness rxf    as rx, -> "<verdict> <drive> <reason> <TurnCommand fresh 0|1>", where
- *                           a T line's verdict is "-N", N the outages that began at that tick
+ *   tracenet_harness rxf    as rx, -> "<verdict> <drive> <reason> <TurnCommand fresh 0|1> <outages>",
+ *                           a T line's verdict "-N" (N: the outages that tick declared), <outages>
+ *                           the sum of every message's outage count
  */
 #include <stdio.h>
 #include <stdlib.h>
@@ -194,8 +195,14 @@ static int rx_line(char *line, tracenet_rx_t *rx, tracenet_failsafe_t *fs, bool 
     }
     drive = tracenet_failsafe_decide(fs, (uint32_t)now_ms, &reason);
     if (with_fresh) {
-        printf("%s %u %s %d\n", verdict, (unsigned)drive, tracenet_failsafe_reason_name(reason),
-               tracenet_rx_is_fresh(rx, (int)TRACENET_TURN_COMMAND_INDEX, (uint32_t)now_ms) ? 1 : 0);
+        unsigned long outages = 0u;
+        unsigned i;
+
+        for (i = 0u; i < TRACENET_PROTOCOL_MESSAGES; i++) {
+            outages += rx->e2e[i].outages;
+        }
+        printf("%s %u %s %d %lu\n", verdict, (unsigned)drive, tracenet_failsafe_reason_name(reason),
+               tracenet_rx_is_fresh(rx, (int)TRACENET_TURN_COMMAND_INDEX, (uint32_t)now_ms) ? 1 : 0, outages);
     } else {
         printf("%s %u %s\n", verdict, (unsigned)drive, tracenet_failsafe_reason_name(reason));
     }
