@@ -173,6 +173,12 @@ def _without_outages(out):
     return [line.rsplit(" ", 1)[0] for line in out]
 
 
+def _both_give(harness, lines, expected):
+    """C (harness rxf) and Python give these lines, the running outage count left out."""
+    assert _without_outages(harness("rxf", lines)) == expected
+    assert _without_outages(python_rx(lines, fresh=True)) == expected
+
+
 def _reseal(msg, name, data):
     data[0] = e2e_crc(protocol.spec(name).data_id, data)
     return can.Message(arbitration_id=msg.arbitration_id, data=data, is_extended_id=False)
@@ -378,8 +384,7 @@ def test_an_outage_stays_an_outage_across_the_millisecond_wrap_for_the_receiver(
     expected = ["ok 1 command 1", "-0 1 command 1", "-4 3 command_timeout 0", "-2 3 command_timeout 0",
                 "-0 3 command_timeout 0", "-0 3 command_timeout 0", "-0 3 command_timeout 0", "ok 2 command 1",
                 "-0 2 command 1"]
-    assert _without_outages(harness("rxf", lines)) == expected
-    assert _without_outages(python_rx(lines, fresh=True)) == expected
+    _both_give(harness, lines, expected)
 
 
 def test_a_declared_outage_holds_for_a_frame_stamped_before_the_last_accepted_one(harness):
@@ -388,15 +393,13 @@ def test_a_declared_outage_holds_for_a_frame_stamped_before_the_last_accepted_on
     lines = [_line(1000, frames.turn_command("left", 5, 0.9, 3, True, 0)), "T 1300",
              _line(999, frames.turn_command("right", 5, 0.9, 5, True, 10))]
     expected = ["ok 1 command 1", "-5 3 command_timeout 0", "ok 2 command 1"]
-    assert _without_outages(harness("rxf", lines)) == expected
-    assert _without_outages(python_rx(lines, fresh=True)) == expected
+    _both_give(harness, lines, expected)
     # ... also when the outage was seen by a frame it rejected, with no tick between (C saw it
     # only at a tick; Python accepted the early frame and C called it out of order)
     left = frames.turn_command("left", 5, 0.9, 3, True, 3)
     lines = [_line(1000, left), _line(1300, left), _line(999, frames.turn_command("left", 5, 0.9, 3, True, 12))]
     expected = ["ok 1 command 1", "counter_repeated 3 command_timeout 0", "ok 1 command 1"]
-    assert _without_outages(harness("rxf", lines)) == expected
-    assert _without_outages(python_rx(lines, fresh=True)) == expected
+    _both_give(harness, lines, expected)
 
 
 def test_time_stamped_backwards_is_neither_an_outage_nor_fresh_nor_a_restart(harness):
@@ -406,12 +409,10 @@ def test_time_stamped_backwards_is_neither_an_outage_nor_fresh_nor_a_restart(har
     lines = [_line(1000, frames.turn_command("left", 5, 0.9, 3, True, 3)), "T 999",
              _line(1040, frames.turn_command("left", 5, 0.9, 3, True, 12))]
     expected = ["ok 1 command 1", "-0 1 command 0", "counter_out_of_order 1 command 1"]
-    assert _without_outages(harness("rxf", lines)) == expected
-    assert _without_outages(python_rx(lines, fresh=True)) == expected
+    _both_give(harness, lines, expected)
     lines = [_line(1000, frames.turn_command("left", 5, 0.9, 3, True, 0)), "T 1300", "T 1100", "T 1310"]
     expected = ["ok 1 command 1", "-5 3 command_timeout 0", "-0 3 command_timeout 0", "-0 3 command_timeout 0"]
-    assert _without_outages(harness("rxf", lines)) == expected
-    assert _without_outages(python_rx(lines, fresh=True)) == expected
+    _both_give(harness, lines, expected)
 
 
 def test_every_outage_is_counted_once_whoever_sees_it_first(harness):
