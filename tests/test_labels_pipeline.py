@@ -307,3 +307,31 @@ def test_two_drives_of_one_name_are_told_apart_everywhere(drives, tmp_path, caps
     assert [r["name"] for r in report["drives"]] == ["run", "run_2"]
     froms = {e["from"] for _, labels in read_labels(tmp_path / "o") for lab in labels for e in lab.get("extra", [])}
     assert froms == {"run", "run_2"}   # each drive lends under its own unique name
+
+
+def test_label_unseen_turn_absences_end_to_end(drives, tmp_path, capsys):
+    """`--absent-unseen-turn`: the frames left unlabelled as "turn not visible" on their own turn
+    go to absences.jsonl (straight and the other turn absent), the labels stay as they were,
+    and the report measures the absences against truth."""
+    _, paths = drives
+    out = tmp_path / "unseen"
+    rc, text, err = run(["label", *paths[:3], "--out", str(out), *SWEEPS, "--absent-unseen-turn", "--no-figures"],
+                        capsys)
+    assert rc == 0, err
+    assert "frames on their own turn with the turn out of view" in text
+    from train.labels.labelset import read_absences
+
+    index = json.loads((out / "labels-index.json").read_text())
+    absences = read_absences(out / "labels-index.json")
+    rows = [r for _, rs in absences for r in rs]
+    assert rows and sum(d["absence_frames"] for d in index["drives"]) == len(rows)
+    assert all(set(r["absent"]) == {"straight", "left", "right"} - {r["turn"]} for r in rows)
+    report = json.loads((out / "labels-report.json").read_text())
+    assert report["absence_frames"] == len(rows) <= report["unlabelled"]["turn not visible"]
+    q = report["quality"]["absent"]["unseen"]
+    assert q["absent"] == 2 * len(rows) and q["wrong"] < 0.05
+    for (_, labs), (_, rs) in zip(read_labels(out / "labels-index.json"), absences):
+        assert not {lab["frame"] for lab in labs} & {r["frame"] for r in rs}   # frames with no label only
+    rc, _, _ = run(["label", *paths[:3], "--out", str(tmp_path / "plain"), *SWEEPS, "--no-figures"], capsys)
+    assert rc == 0 and read_labels(tmp_path / "plain" / "labels-index.json") == read_labels(out / "labels-index.json")
+    assert not list((tmp_path / "plain").rglob("absences.jsonl"))

@@ -275,6 +275,32 @@ def test_zone_negatives_and_pu_prior_train_and_are_recorded(tmp_path, monkeypatc
     assert any(not torch.equal(a[k], b[k]) for k in a if k.startswith("attention."))
 
 
+def test_absence_views_train_from_absences_jsonl_and_are_recorded(tmp_path, monkeypatch):
+    """--absence-views draws "A" views from the index's absences.jsonl (none from a held-out
+    drive), lands in the checkpoint, and is refused on labels that have no absences."""
+    from train import dataset
+
+    with pytest.raises(ValueError, match="has no absences-only frames"):
+        train(cfg(tmp_path, "none", epochs=1, absence_views=0.5), progress=False)
+    index = tmp_path / "labels" / "labels-index.json"
+    data = json.loads(index.read_text())
+    entry = data["drives"][0]
+    rows = [{"frame": f, "t": 0.1 * f, "image": f"images/{f:06d}.png", "turn": "left", "absent": ["straight", "right"]}
+            for f in (1, 4)]
+    (tmp_path / "labels" / entry["name"] / "absences.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    entry |= {"absences": f"{entry['name']}/absences.jsonl", "absence_frames": 2}
+    index.write_text(json.dumps(data))
+    drawn = []
+    real = dataset.ViewSampler._absence_view
+    monkeypatch.setattr(dataset.ViewSampler, "_absence_view",
+                        lambda self, rng: drawn.append(1) or real(self, rng))
+    ckpt = train(cfg(tmp_path, "abs", epochs=1, absence_views=0.5), progress=False)
+    assert 0 < len(drawn) < 2 * 4   # about half of 2 steps x 4 views
+    assert read_payload(ckpt)["extra"]["train_config"]["absence_views"] == 0.5
+    with pytest.raises(ValueError, match="has no absences-only frames"):
+        train(cfg(tmp_path, "held", epochs=1, absence_views=0.5, hold_out=(entry["name"],)), progress=False)
+
+
 def test_centre_loss_trains_and_is_recorded(tmp_path):
     """--centre-loss: its own balanced loss, in the epoch line's parts, the metrics CSV and the
     learning curves, recorded in the checkpoint; the weights differ from a plain run's."""
@@ -361,6 +387,7 @@ def test_cli_rejects_a_non_positive_pos_weight(tmp_path):
 
 @pytest.mark.parametrize("option, value, message", [("--full-frames", "-1", "--full-frames must be >= 0"),
                                                      ("--extra-anchor", "1.5", "--extra-anchor must be in [0, 1]"),
+                                                     ("--absence-views", "1", "--absence-views must be in [0, 1)"),
                                                      ("--view-size", "300", "--view-size must be a multiple of 16"),
                                                      ("--batch", "0", "--batch must be >= 1, or 0 with --full-frames N"),
                                                      ("--teacher", "missing.onnx", "--teacher missing.onnx: no such file"),

@@ -10,7 +10,11 @@ a view gets +1 / -1 / unknown for each of them from where its safe zone lies (`z
 the same rule the paper's positive and negative views apply to the assigned class.  A frame may
 also list absent directions (the frame is on its own turn, no drive took them there, or its own
 next turn is just beyond the horizon: `tracenet label --absent-on-turn` / `--absent-consensus` /
-`--absent-beyond-horizon`): those are -1 in every view of the frame.
+`--absent-beyond-horizon`): those are -1 in every view of the frame.  Frames with absences only
+(on the robot's own turn with the turn out of view: `tracenet label --absent-unseen-turn`,
+absences.jsonl) have no class to balance, no centre and no distance: with `absence_views` > 0 a
+view is drawn from them with that probability, a crop anywhere in the frame, -1 for its absent
+directions and unknown for everything else (view kind "A").
 """
 from __future__ import annotations
 
@@ -23,7 +27,7 @@ import torch
 from runtime.drivelog import read_drive
 from train.model.config import CLASSES
 from train.model.photometric import SUBSAMPLE, frame_statistics
-from train.views import (KINDS, PartialLabel, crop, mirror_class, mirror_image, mirror_label, negative_view,
+from train.views import (KINDS, PartialLabel, View, crop, mirror_class, mirror_image, mirror_label, negative_view,
                          outside_zone_cells, safe_zone, sample_views, stack_targets, zone_box)
 
 
@@ -36,6 +40,14 @@ class Example:
     absent: tuple = ()  # class indices no drive took here: known negatives in every view
     teacher: tuple = ()  # whole frames: (K,) targets from a trained net (train/teacher.py); the above win
     pseudo: bool = False  # the frame has no label: `label` is the teacher's likeliest class, for balancing only
+
+
+@dataclass(frozen=True)
+class AbsenceExample:
+    """A frame known only by what is not drivable there (absences.jsonl)."""
+    drive: int          # index into FrameStore.drives
+    frame: int
+    absent: tuple       # class indices: known negatives in every view
 
 
 class FrameStore:
@@ -67,6 +79,15 @@ def examples_from_labels(index_path):
             examples.append(Example(d, int(r["frame"]), PartialLabel.from_direction(
                 r["direction"], r["u"], r["v"], r["distance_m"]), extras, absent))
     return paths, examples
+
+
+def absences_from_labels(index_path) -> list:
+    """[AbsenceExample] of a `tracenet label --absent-unseen-turn` output, drives numbered in the
+    index's order (as examples_from_labels numbers them); [] for labels without absences."""
+    from train.labels.labelset import read_absences
+
+    return [AbsenceExample(d, int(r["frame"]), tuple(CLASSES.index(a) for a in r["absent"]))
+            for d, (_, rows) in enumerate(read_absences(index_path)) for r in rows]
 
 
 def truth_examples(drives, drive_ids, skip=frozenset()) -> list:
@@ -188,7 +209,7 @@ class ViewSampler:
     def __init__(self, store: FrameStore, examples, view_size=224, kinds=KINDS, mirror=True,
                  class_balanced=True, augmenter=None, mean=(0.485, 0.456, 0.406), std=(0.229, 0.224, 0.225),
                  zone_negatives=None, zone_hw=(90, 160), oracle=False, frame_stats=False, extra_anchor=0.0,
-                 frame_examples=None, centres=()):
+                 frame_examples=None, centres=(), absences=(), absence_views=0.0):
         """frame_stats: also return each view's frame statistics (targets["frame_stats"], (N, 2, 3)),
         for a model with per-frame photometric normalisation (train/model/photometric.py); the
         statistics are those of the whole frame under the view's photometric augmentation.
@@ -206,7 +227,9 @@ class ViewSampler:
         centres: class indices whose S / P views also carry their attention centre in view
         pixels, moved with the geometric jitter (targets["centre_xy"] (N, 2), targets["centre_cls"]
         (N,): -1 for N views, other classes and centres the jitter moves out of the view), for
-        losses.centre_loss; () (default): none."""
+        losses.centre_loss; () (default): none.
+        absences: AbsenceExample frames; absence_views: the probability that a view is drawn
+        from them (`_absence_view`), 0 (default): never (and no random number is spent on it)."""
         if not examples:
             raise ValueError("no labelled frames to train on")
         self.store, self.examples, self.size = store, list(examples), view_size
@@ -225,6 +248,9 @@ class ViewSampler:
         if not 0.0 <= extra_anchor <= 1.0:
             raise ValueError(f"extra_anchor {extra_anchor}: must lie in [0, 1]")
         self.extra_anchor = float(extra_anchor)
+        if not 0.0 <= absence_views < 1.0:
+            raise ValueError(f"absence_views {absence_views}: must lie in [0, 1)")
+        self.absences, self.absence_views = list(absences), float(absence_views)
         self.by_class = _by_class(self.examples)
         self.frames_by_class = _by_class(self.frame_examples)
         self.class_balanced = class_balanced
@@ -267,9 +293,42 @@ class ViewSampler:
             return pool[int(ix[rng.integers(len(ix))])]
         return pool[int(rng.integers(len(pool)))]
 
+    def _absence_view(self, rng):
+        """(pixels, View of kind "A", frame statistics or None, lift) from a frame with absences
+        only: a crop anywhere (the absences hold for the whole frame), mirrored half the time,
+        with the full augmentation; no class is assigned, so no top-1, distance or zone mask."""
+        ex = self.absences[int(rng.integers(len(self.absences)))]
+        img, absent = self.store.image(ex.drive, ex.frame), list(ex.absent)
+        if self.mirror and rng.random() < 0.5:
+            img, absent = mirror_image(img), [mirror_class(k) for k in absent]
+        h, w = img.shape[:2]
+        x0, y0 = int(rng.integers(0, w - self.size + 1)), int(rng.integers(0, h - self.size + 1))
+        k = len(CLASSES)
+        ml = np.zeros(k, np.float32)
+        ml[absent] = -1.0
+        view = View("A", x0, y0, self.size, {"ml": ml, "dist": np.zeros(k, np.float32),
+                                             "dist_mask": np.zeros(k, np.float32), "top1": -1, "cls": -1})
+        pixels, params, lift = crop(img, view), None, float(h - (y0 + self.size))
+        if self.augmenter is not None:
+            params = self.augmenter.sample(rng, pixels.shape)
+            pixels, _ = self.augmenter.apply(np.ascontiguousarray(pixels), params, None)
+            if params.geometric is not None:
+                lift += params.geometric[2]
+        return pixels, view, self._frame_statistics(img, params) if self.frame_stats else None, lift
+
     def batch(self, rng, n: int):
         crops, views, outside, stats, lifts, centres = [], [], [], [], [], []
         while len(views) < n:
+            if self.absence_views and self.absences and rng.random() < self.absence_views:
+                pixels, view, st, lift = self._absence_view(rng)
+                crops.append(np.ascontiguousarray(pixels))
+                views.append(view)
+                outside.append(None)
+                centres.append(((0.0, 0.0), -1))
+                lifts.append(lift)
+                if self.frame_stats:
+                    stats.append(st)
+                continue
             ex = self._draw_example(rng)
             img, label, extras, absent = self.store.image(ex.drive, ex.frame), ex.label, ex.extras, ex.absent
             mirrored = self.mirror and rng.random() < 0.5

@@ -29,7 +29,8 @@ import torch
 from runtime.errors import TraceNetError
 from runtime.files import atomic_path, atomic_write_text, folder_lock, remove_stale_temps
 from train.checkpoint import read_payload, save_checkpoint, unwrap
-from train.dataset import FrameStore, ViewSampler, examples_from_labels, teacher_examples, truth_examples
+from train.dataset import (FrameStore, ViewSampler, absences_from_labels, examples_from_labels, teacher_examples,
+                           truth_examples)
 from train.ema import WeightAverage
 from train.labels.labelset import check_against_drives
 from train.losses import TraceNetLoss
@@ -67,6 +68,7 @@ class TrainConfig:
     pu_prior: float = 0.0            # > 0: nnPU risk on the unknown multi-label entries (losses.pu_risk)
     ml_pos_weight: float = 1.0       # multi-label positives weigh this much (losses.multilabel_loss)
     extra_anchor: float = 0.0        # probability a frame with extras has its view cut around one (ViewSampler)
+    absence_views: float = 0.0       # probability a view comes from an absences-only frame (absences.jsonl)
     full_frames: int = 0             # whole frames per step beside the views, multi-label only (full_batch);
                                      # with batch_size 0 the only input (whole frames only)
     augment: str = "light"           # train.augment preset: none / light / strong
@@ -339,7 +341,10 @@ def _train_into(out: Path, cfg: TrainConfig, resume: bool, progress: bool, world
     # what the labels say, not where they lie: --resume may read them from another folder, but
     # not other labels (a re-run of tracenet label into the same folder, another index)
     drive_paths, examples = examples_from_labels(cfg.labels)
-    labels_digest = hashlib.sha256(repr(([p.name for p in drive_paths], examples)).encode()).hexdigest()
+    absences = absences_from_labels(cfg.labels) if cfg.absence_views else []
+    # (the absences join the digest only when used: runs without them keep their digest)
+    labels_digest = hashlib.sha256(repr(([p.name for p in drive_paths], examples, *([absences] if absences else [])))
+                                   .encode()).hexdigest()
     other = ""   # why the run in `out` is not this run
     if payload is not None and not {"train_config", "balancer"} <= set(payload.get("extra", {})):
         other = "not a checkpoint of tracenet train (no saved options or loss balance)"
@@ -374,6 +379,11 @@ def _train_into(out: Path, cfg: TrainConfig, resume: bool, progress: bool, world
         found = {drive_paths[i].name for i in held}
         raise ValueError(f"--hold-out {', '.join(sorted(set(cfg.hold_out) - found))}: no such drive in {cfg.labels}")
     examples = [e for e in examples if e.drive not in held]
+    absences = [a for a in absences if a.drive not in held]
+    if cfg.absence_views and not absences:
+        raise ValueError(f"--absence-views: {cfg.labels} has no absences-only frames"
+                         + (" outside the held-out drives" if held else "")
+                         + " (label the drives with tracenet label --absent-unseen-turn)")
     labelled = examples
     keep = downsample_straight([e.label.cls for e in examples], cfg.straight_keep, cfg.seed)
     examples = [examples[i] for i in keep]
@@ -419,7 +429,8 @@ def _train_into(out: Path, cfg: TrainConfig, resume: bool, progress: bool, world
     sampler = ViewSampler(store, train_ex, mcfg.view_size, tuple(cfg.views), True, cfg.class_balanced,
                           augmenter, mcfg.mean, mcfg.std, zone_neg, mcfg.safe_zone_hw, cfg.oracle,
                           frame_stats=mcfg.photometric_norm != "none", extra_anchor=cfg.extra_anchor,
-                          frame_examples=frame_pool, centres=centre_classes(cfg.centre_loss))
+                          frame_examples=frame_pool, centres=centre_classes(cfg.centre_loss),
+                          absences=absences, absence_views=cfg.absence_views)
     loss_fn = TraceNetLoss(("ml",) if frames_only else cfg.branch_names(), pu_prior=cfg.pu_prior,
                            pos_weight=cfg.ml_pos_weight,
                            centre_cells=(att.stride, att.offset, att.row_offset) if centre_classes(cfg.centre_loss) else None,
@@ -455,6 +466,8 @@ def _train_into(out: Path, cfg: TrainConfig, resume: bool, progress: bool, world
               f"{sum(1 for e in train_ex if e.absent)} with absent directions), {len(val_ex)} held out; "
               + (f"whole frames from {len(frame_pool)} frames of the training drives on {source}; "
                  if frame_pool is not None else "")
+              + (f"{100 * cfg.absence_views:g}% of the views from {len(absences)} absences-only frames; "
+                 if cfg.absence_views else "")
               + f"{cfg.epochs} epochs x {cfg.steps_per_epoch} steps x {cfg.batch_size} views"
               + (f" + {cfg.full_frames} whole frames" if cfg.full_frames else "") + f" x {world} process(es)")
         if replacing:

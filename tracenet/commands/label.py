@@ -53,6 +53,9 @@ def add_arguments(p):
     p.add_argument("--absent-beyond-classes", choices=("turn", "turns"), default="turn",  # crossdrive.BEYOND_CLASSES
                    help="with --absent-beyond-horizon: that turn's direction only (turn, default) or both "
                         "turning directions (turns)")
+    p.add_argument("--absent-unseen-turn", action="store_true",
+                   help="frames on their own turn whose turn is out of view (left unlabelled: 'turn not "
+                        "visible') get straight and the other turn as known negatives, in <drive>/absences.jsonl")
     p.add_argument("--overlays", type=int, default=6, help="overlay frames to draw (default 6; 0: none)")
     p.add_argument("--no-figures", action="store_true", help="skip the top view and the overlays")
     p.add_argument("--quiet", action="store_true", help="print only warnings and the summary")
@@ -117,7 +120,8 @@ def run(args) -> int:
                                      straight_after_deg=args.absent_straight_after_deg,
                                      consensus_min_drives=args.absent_consensus,
                                      beyond_horizon_m=args.absent_beyond_horizon,
-                                     beyond_classes=args.absent_beyond_classes))
+                                     beyond_classes=args.absent_beyond_classes,
+                                     unseen_turn=args.absent_unseen_turn))
 
     def log(msg):
         if not args.quiet or msg.startswith("warning"):

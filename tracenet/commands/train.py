@@ -68,6 +68,9 @@ def add_arguments(p):
     p.add_argument("--extra-anchor", type=finite_float, default=0.0, metavar="P",
                    help="probability that a frame with directions from other drives has its view cut around "
                         "one of them, as that drive's own frame would be (default 0: the frame's own direction)")
+    p.add_argument("--absence-views", type=finite_float, default=0.0, metavar="P",
+                   help="probability that a view is cut from a frame with absences only (labels from "
+                        "tracenet label --absent-unseen-turn), anywhere in it; default 0: none")
     p.add_argument("--full-frames", type=int, default=0, metavar="N",
                    help="also N whole frames per step, trained on their frame-level directions (the "
                         "decoder's max over the full image); default 0: views only, as the paper")
@@ -125,6 +128,8 @@ def run(args) -> int:
                          "--centre-head-only (which puts that loss on the attention head)")
     if args.centre_head_grad and not args.centre_head:
         raise ValueError("--centre-head-grad needs --centre-head")
+    if not 0.0 <= args.absence_views < 1.0:
+        raise ValueError(f"--absence-views must be in [0, 1), got {args.absence_views}")
     if not 0.0 <= args.extra_anchor <= 1.0:
         raise ValueError(f"--extra-anchor must be in [0, 1], got {args.extra_anchor}")
     zone_h, zone_w = TraceNetConfig.safe_zone_hw
@@ -164,7 +169,7 @@ def run(args) -> int:
                       augment=args.augment, threads=args.threads, hold_out=tuple(args.hold_out),
                       freeze_blocks=args.freeze_blocks, pu_prior=args.pu_prior,
                       ml_pos_weight=args.ml_pos_weight, full_frames=args.full_frames,
-                      extra_anchor=args.extra_anchor,
+                      extra_anchor=args.extra_anchor, absence_views=args.absence_views,
                       zone_negatives=args.zone_negatives, centre_loss=args.centre_loss,
                       centre_weight=args.centre_weight, centre_head_only=args.centre_head_only,
                       centre_head_grad=args.centre_head_grad, ema_decay=args.ema,

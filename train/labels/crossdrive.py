@@ -71,6 +71,9 @@ class CrossDriveParams:
     absent_margin_m: float = 3.0   # ... here or in the next metres (a branch just past one drive's horizon)
     beyond_horizon_m: float = 0.0  # > 0: turns absent while this drive's next turn starts this far past the horizon
     beyond_classes: str = "turn"   # ... "turn": that turn's direction; "turns": both turning directions
+    # frames on their own turn with the turn out of view: absences only (partial.unseen_turn_absences;
+    # written by the pipeline to absences.jsonl, not here: such a frame has no label to complete)
+    unseen_turn: bool = False
 
     @property
     def absent_enabled(self) -> bool:

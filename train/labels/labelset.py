@@ -1,4 +1,5 @@
-"""Label files: OUT/labels-index.json and OUT/<name>/labels.jsonl (format: docs/labels.md).
+"""Label files: OUT/labels-index.json, OUT/<name>/labels.jsonl and, when asked for,
+OUT/<name>/absences.jsonl (frames with known negatives only; format: docs/labels.md).
 
 The index is written last, so an index on disk means every labels.jsonl it names is complete;
 every file goes through a temporary name and os.replace (runtime.drivelog.atomic_write_text).
@@ -21,6 +22,7 @@ LABEL_KEYS = ("frame", "t", "image", "direction", "u", "v", "distance_m", "state
 EXTRA_KEYS = ("direction", "u", "v", "distance_m", "from", "match_m")  # "extra": optional list of these
 # "absent": optional list of direction names known not to be drivable here (train/labels/crossdrive.py)
 DRIVE_KEYS = ("name", "drive", "labels", "frames", "labelled")
+ABSENCE_KEYS = ("frame", "t", "image", "turn", "absent")   # one row of absences.jsonl
 
 
 class LabelFileError(TraceNetError):
@@ -56,7 +58,9 @@ def write_labels(out_dir, version: str, params: dict, seed: int, drives):
     """Write every drive's labels, then the index.
 
     drives: list of dicts {"name", "drive" (path), "frames" (int), "labels" (list of label dicts),
-    optionally "inputs" (input_hashes of the drive when it was read; tracenet train checks them)}.
+    optionally "inputs" (input_hashes of the drive when it was read; tracenet train checks them)
+    and "absences" (rows of ABSENCE_KEYS: frames with known negatives only, written to
+    <name>/absences.jsonl and named in the index when the key is there, even empty)}.
     Returns the index path.
     """
     out_dir = Path(out_dir)
@@ -81,6 +85,11 @@ def write_labels(out_dir, version: str, params: dict, seed: int, drives):
         root = Path(d["drive"]).resolve()
         entry = {"name": name, "drive": str(root), "labels": rel,
                  "frames": int(d["frames"]), "labelled": len(d["labels"])}
+        if "absences" in d:
+            rel_a = f"{name}/absences.jsonl"
+            atomic_write_text(out_dir / rel_a, "".join(json.dumps({k: a[k] for k in ABSENCE_KEYS}) + "\n"
+                                                       for a in d["absences"]))
+            entry |= {"absences": rel_a, "absence_frames": len(d["absences"])}
         if d.get("inputs"):  # sha256 of the drive's LABEL_INPUTS as labelled (input_hashes)
             entry["inputs"] = dict(d["inputs"])
         entries.append(entry)
@@ -154,6 +163,25 @@ def _check_label(lab, path, n):
                                    "are neither the label's own nor an extra's", n)
 
 
+def _check_absence(row, path, n):
+    if not isinstance(row, dict):
+        raise LabelFileError(path, "expected a JSON object", n)
+    for key in ("frame", "t", "turn", "absent"):
+        if key not in row:
+            raise LabelFileError(path, f"missing key '{key}'", n)
+    if not isinstance(row["frame"], int) or isinstance(row["frame"], bool) or row["frame"] < 0:
+        raise LabelFileError(path, "'frame' must be a non-negative integer", n)
+    if not _number(row["t"]):
+        raise LabelFileError(path, "'t' must be a finite number", n)
+    if row["turn"] not in CLASSES or row["turn"] == CLASSES[0]:
+        raise LabelFileError(path, f"'turn' must be one of {', '.join(CLASSES[1:])}", n)
+    absent = row["absent"]
+    if not isinstance(absent, list) or not absent or any(a not in CLASSES or a == row["turn"] for a in absent) \
+            or len(set(absent)) != len(absent):
+        raise LabelFileError(path, f"'absent' must list distinct directions among {', '.join(CLASSES)} "
+                                   "other than the frame's turn", n)
+
+
 def _lines(f, path):
     """The lines of text file f; a non-UTF-8 file is a LabelFileError naming it."""
     try:
@@ -162,7 +190,9 @@ def _lines(f, path):
         raise LabelFileError(path, not_text(e, "a labels file")) from None
 
 
-def read_drive_labels(path):
+def read_drive_labels(path, check=_check_label):
+    """The rows of one labels.jsonl (or, with check=_check_absence, one absences.jsonl), checked
+    and in increasing frame order."""
     path = Path(path)
     if not path.is_file():
         raise LabelFileError(path, "missing labels file")
@@ -175,7 +205,7 @@ def read_drive_labels(path):
                 lab = json.loads(raw)
             except json.JSONDecodeError as e:
                 raise LabelFileError(path, f"invalid JSON: {e.msg}", n) from None
-            _check_label(lab, path, n)
+            check(lab, path, n)
             if lab["frame"] <= last:
                 raise LabelFileError(path, f"frame {lab['frame']} is not after frame {last}", n)
             last = lab["frame"]
@@ -214,19 +244,24 @@ def check_against_drives(index_path, drives) -> None:
             if now.get(name) != digest:
                 raise LabelFileError(path / INDEX_NAME if path.is_dir() else path,
                                      f"{entry['drive']}: {name} has changed since it was labelled (re-run tracenet label)")
-        labels = root / entry["labels"]
-        with open(labels) as f:
-            for line, raw in enumerate(f, start=1):
-                if not raw.strip():
-                    continue
-                lab = json.loads(raw)
-                frame = lab["frame"]
-                if frame >= n:
-                    raise LabelFileError(labels, f"frame {frame}: {entry['drive']} has {n} frames", line)
-                if "image" in lab and lab["image"] != drive.frame_paths[frame]:
-                    raise LabelFileError(labels, f"frame {frame} is '{lab['image']}' here and "
-                                                 f"'{drive.frame_paths[frame]}' in {entry['drive']} "
-                                                 "(re-run tracenet label)", line)
+        for labels in [root / entry["labels"], *([root / entry["absences"]] if entry.get("absences") else [])]:
+            _check_frames(labels, entry, drive, n)
+
+
+def _check_frames(labels, entry, drive, n) -> None:
+    """Every row of a labels / absences file names a frame of the drive, by its image."""
+    with open(labels) as f:
+        for line, raw in enumerate(f, start=1):
+            if not raw.strip():
+                continue
+            lab = json.loads(raw)
+            frame = lab["frame"]
+            if frame >= n:
+                raise LabelFileError(labels, f"frame {frame}: {entry['drive']} has {n} frames", line)
+            if "image" in lab and lab["image"] != drive.frame_paths[frame]:
+                raise LabelFileError(labels, f"frame {frame} is '{lab['image']}' here and "
+                                             f"'{drive.frame_paths[frame]}' in {entry['drive']} "
+                                             "(re-run tracenet label)", line)
 
 
 def read_labels(index_path):
@@ -235,3 +270,13 @@ def read_labels(index_path):
     root = path if path.is_dir() else path.parent
     index = read_index(path)
     return [(d["drive"], read_drive_labels(root / d["labels"])) for d in index["drives"]]
+
+
+def read_absences(index_path):
+    """[(absolute drive path, [absence row, ...]), ...] in the index's order; drives labelled
+    without absences (or before they existed) have none."""
+    path = Path(index_path)
+    root = path if path.is_dir() else path.parent
+    index = read_index(path)
+    return [(d["drive"], read_drive_labels(root / d["absences"], _check_absence) if d.get("absences") else [])
+            for d in index["drives"]]

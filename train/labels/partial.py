@@ -70,14 +70,15 @@ def label_one(track: TrackLabels, camera, t_f, p_f, q_f, max_distance: float):
         dseg = np.linalg.norm(track.p[seg] - p_f, axis=1)
         seg, dseg = seg[dseg <= max_distance], dseg[dseg <= max_distance]
         uv, ok = camera.project_world(track.p[seg], p_f, q_f)
-        if not ok.any():
-            return None, "turn not visible", detail
-        centre = uv[ok].mean(axis=0)
-        nearest = int(np.argmin(np.linalg.norm(uv[ok] - centre, axis=1)))
         j_now = j0 if j0 == 0 or abs(track.t[j0] - t_f) <= abs(track.t[j0 - 1] - t_f) else j0 - 1
         # on the turn only when the frame's own sample is in the run that starts at k (not at the
         # end of an earlier turn of the same class, with this one still ahead)
         on_turn = bool(np.all(cls[min(j_now, k):k + 1] == c))
+        if not ok.any():
+            detail.update(turn=c, on_turn=on_turn)   # (unseen_turn_absences: late in the frame's own arc)
+            return None, "turn not visible", detail
+        centre = uv[ok].mean(axis=0)
+        nearest = int(np.argmin(np.linalg.norm(uv[ok] - centre, axis=1)))
         dist = 0.0 if on_turn else float(dseg[ok][nearest])
         detail["used"] = seg[ok]
         return ({"direction": CLASSES[c], "u": float(centre[0]), "v": float(centre[1]),
@@ -116,10 +117,14 @@ def next_turn_beyond(track: TrackLabels, t_f, p_f, max_distance: float, reach_m:
     return int(track.cls[k]), float(np.linalg.norm(track.p[k] - p_f))
 
 
-def label_drive(tracks, camera, frame_times, frame_p, frame_q, frame_valid, max_distance: float):
+def label_drive(tracks, camera, frame_times, frame_p, frame_q, frame_valid, max_distance: float,
+                unseen: list | None = None):
     """Labels for every frame of one drive: (list of label dicts with frame and t, Counter of reasons).
 
-    tracks: the drive's TrackLabels, in time order.
+    tracks: the drive's TrackLabels, in time order.  unseen: a list to which each frame left
+    unlabelled as "turn not visible" *on its own turn* is appended as {"frame", "t", "turn"
+    (class name)}: late in the arc, where the rest of the turn is beside the camera
+    (unseen_turn_absences gives them their known negatives).
     """
     reasons = Counter()
     labels = []
@@ -133,9 +138,24 @@ def label_drive(tracks, camera, frame_times, frame_p, frame_q, frame_valid, max_
             # after the last track sample the drive has ended (often standing at its end)
             reasons["short horizon" if len(spans) and t_f > spans[:, 1].max() else "in a break"] += 1
             continue
-        label, reason, _ = label_one(tracks[int(inside[0])], camera, t_f, frame_p[f], frame_q[f], max_distance)
+        label, reason, detail = label_one(tracks[int(inside[0])], camera, t_f, frame_p[f], frame_q[f], max_distance)
         if label is None:
             reasons[reason] += 1
+            if unseen is not None and detail.get("on_turn"):
+                unseen.append({"frame": f, "t": float(t_f), "turn": CLASSES[detail["turn"]]})
             continue
         labels.append({"frame": f, "t": float(t_f), **label})
     return labels, reasons
+
+
+def unseen_turn_absences(unseen) -> list:
+    """Absence rows for the frames `label_drive` collected as unseen on their own turn: straight
+    and the other turning direction are known not to be drivable there (the truth's own-arc
+    definition: a frame driving its turn lists that turn, and turns beyond the arc's exit, never
+    straight), while the turn itself has no centre in the image and stays unknown.  Measured on
+    the demo campus: docs/labels.md, "Absences where the turn is out of view"."""
+    rows = []
+    for e in unseen:
+        absent = [c for c in CLASSES if c != e["turn"]]
+        rows.append({"frame": e["frame"], "t": e["t"], "turn": e["turn"], "absent": absent})
+    return rows

@@ -19,7 +19,7 @@ from . import hdphmm
 from .actions import CLASSES, DEFAULT_STRAIGHT_BELOW, classify_states, describe
 from .crossdrive import CrossDriveParams, complete_across_drives
 from .features import FeatureParams, drive_tracks
-from .partial import TrackLabels, label_drive
+from .partial import TrackLabels, label_drive, unseen_turn_absences
 from .sync import SyncParams, consensus_path, synchronise
 
 UNITS = {"angular_speed": "rad/s", "curvature": "1/m"}
@@ -269,7 +269,9 @@ def _label_into(drives, names, inputs, out_dir, params, log, figures, overlays):
             _say(log, f"warning: {names[i]}: only {int(valid.sum())} of {len(d)} frames lie within the poses' time "
                       f"span (frames {d.frame_times[0]:.3f}-{d.frame_times[-1]:.3f} s, poses {d.poses.t[0]:.3f}-"
                       f"{d.poses.t[-1]:.3f} s): do images.txt and poses.txt use one clock?")
-        labels, reasons = label_drive(by_drive.get(i, []), d.camera, d.frame_times, p, q, valid, params.max_distance)
+        unseen = [] if params.cross_drive.unseen_turn else None
+        labels, reasons = label_drive(by_drive.get(i, []), d.camera, d.frame_times, p, q, valid, params.max_distance,
+                                      unseen)
         for lab in labels:
             lab["image"] = d.frame_paths[lab["frame"]]
         reasons_all.update(reasons)
@@ -279,6 +281,9 @@ def _label_into(drives, names, inputs, out_dir, params, log, figures, overlays):
                   + (("; unlabelled: " + ", ".join(f"{k} {v}" for k, v in reasons.items())) if reasons else ""))
         results.append({"name": names[i], "drive": str(d.root), "frames": len(d), "labels": labels,
                         "reasons": dict(reasons), "inputs": inputs[i]})
+        if unseen is not None:
+            results[-1]["absences"] = [{**row, "image": d.frame_paths[row["frame"]]}
+                                       for row in unseen_turn_absences(unseen)]
         if d.truth is not None:
             quality_rows.extend(compare(labels, d.truth, len(d)))
     n_extra, n_absent = complete_across_drives(drives, poses, results, by_drive, params.max_distance,
@@ -304,7 +309,17 @@ def _label_into(drives, names, inputs, out_dir, params, log, figures, overlays):
         _say(log, f"cross-drive: {n_absent} absent directions on "
                   f"{sum(1 for r in results for lab in r['labels'] if lab.get('absent'))} frames "
                   f"({'; '.join(sources)})")
-        parts = [absent_quality(r["labels"], d.truth) for r, d in zip(results, drives) if d.truth is not None]
+    if cd.unseen_turn:
+        n_rows = sum(len(r["absences"]) for r in results)
+        _say(log, f"absences: {n_rows} frames on their own turn with the turn out of view "
+                  f"({sum(len(a['absent']) for r in results for a in r['absences'])} absent directions; "
+                  "written to <drive>/absences.jsonl)")
+        n_absent += n_rows   # (for the quality line below)
+    if (cd.enabled and cd.absent_enabled) or cd.unseen_turn:
+        # absences-only rows carry their source here (in memory only), as on-turn labels do
+        rows = [r["labels"] + [a | {"absent_source": {c: "unseen" for c in a["absent"]}}
+                               for a in r.get("absences", [])] for r in results]
+        parts = [absent_quality(rw, d.truth) for rw, d in zip(rows, drives) if d.truth is not None]
         if parts and n_absent:
             absent_summary = summarise_absent(parts)
             _say(log, "  absent vs truth: " + "; ".join(
@@ -329,6 +344,7 @@ def _label_into(drives, names, inputs, out_dir, params, log, figures, overlays):
         "frames": sum(r["frames"] for r in results),
         "labelled": sum(len(r["labels"]) for r in results),
         "unlabelled": dict(reasons_all),
+        "absence_frames": sum(len(r.get("absences", [])) for r in results),
         "drives": [{k: r[k] for k in ("name", "drive", "frames", "reasons")} | {"labelled": len(r["labels"])}
                    for r in results],
     }

@@ -126,7 +126,7 @@ def summarise_extras(parts) -> dict:
             "within_cell": float(np.mean(px <= CELL_PX)) if len(px) else float("nan")}
 
 
-ABSENT_SOURCES = ("turn", "consensus", "beyond")  # train/labels/crossdrive.py
+ABSENT_SOURCES = ("turn", "consensus", "beyond", "unseen")  # crossdrive.py; partial.unseen_turn_absences
 
 
 def absent_quality(labels, truth) -> dict:
@@ -140,7 +140,7 @@ def absent_quality(labels, truth) -> dict:
         names = {a.get("direction") for a in truth[lab["frame"]].get("affordances", []) if a.get("visible", True)}
         by_source = lab.get("absent_source", {})
         for a in lab.get("absent", []):
-            source = by_source.get(a, "turn" if lab["distance_m"] <= 0.0 else "consensus")
+            source = by_source[a] if a in by_source else ("turn" if lab["distance_m"] <= 0.0 else "consensus")
             wrong[source].append(a in names)
     return wrong
 
