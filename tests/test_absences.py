@@ -13,8 +13,8 @@ import pytest
 from runtime.camera import yaw_to_quat
 from train.dataset import AbsenceExample, Example, ViewSampler
 from train.labels import scripted as S
-from train.labels.labelset import LabelFileError, read_absences, read_labels, write_labels
-from train.labels.partial import label_drive, unseen_turn_absences
+from train.labels.labelset import LabelFileError, check_against_drives, read_absences, read_labels, write_labels
+from train.labels.partial import _window_end, label_drive, unseen_turn_absences
 from train.model.config import CLASSES
 from train.views import PartialLabel
 
@@ -43,6 +43,25 @@ def test_frames_late_in_the_own_turn_are_collected_and_get_their_absences():
     assert all(r["absent"] == ["straight", "right"] for r in rows)
     # without the list nothing changes
     assert label_drive([tl], CAM, tl.t[idx], tl.p[idx], q, np.ones(len(idx), bool), 15.0) == (labels, reasons)
+
+
+def test_a_turn_the_drive_takes_next_is_never_absent():
+    # an S-curve: late in the left arc the right turn 3 m on is inside the 15 m horizon, so the
+    # drive itself shows it drivable from there: only straight is absent at those frames
+    route = S.build_route((("straight", 4.0), ("left", 3.0, 90.0), ("straight", 3.0), ("right", 3.0, 90.0),
+                           ("straight", 30.0)))
+    tl, hd = polyline_track(route)
+    idx = np.arange(0, 120)
+    unseen = []
+    label_drive([tl], CAM, tl.t[idx], tl.p[idx], yaw_to_quat(hd[idx]), np.ones(len(idx), bool), 15.0, unseen)
+    rows = unseen_turn_absences(unseen)
+    assert rows
+    for r in rows:
+        f = int(np.searchsorted(tl.t, tl.t[idx][r["frame"]]))
+        end, _ = _window_end(tl.p, f, tl.p[idx][r["frame"]], 15.0)
+        turns_taken = {CLASSES[c] for c in tl.cls[f:end if end is not None else len(tl.t)]} - {"straight"}
+        assert not set(r["absent"]) & turns_taken, (r, turns_taken)
+    assert any(r["turn"] == "left" and r["absent"] == ["straight"] for r in rows)   # the case happens
 
 
 def test_a_turn_out_of_view_ahead_is_not_collected():
@@ -99,6 +118,27 @@ def test_bad_absence_rows_name_file_and_line(tmp_path, row, message):
         read_absences(index_path)
 
 
+@pytest.mark.parametrize("content, message", [
+    ("not json\n", "absences.jsonl:1: invalid JSON"),
+    ('{"t": 0.2}\n', "absences.jsonl:1: missing key 'frame'"),
+    (None, "absences.jsonl: missing labels file"),
+])
+def test_a_damaged_absences_file_fails_the_drive_check_by_name(tmp_path, content, message):
+    # the trainer runs check_against_drives with or without --absence-views
+    index_path = write_labels(tmp_path / "out", "0", {}, 0, [{"name": "a", "drive": str(tmp_path / "a"), "frames": 9,
+                                                             "labels": [lab(1)], "absences": [absence(2)]}])
+    drive = type("Drive", (), {"root": tmp_path / "a", "frame_paths": [f"images/{i:06d}.jpg" for i in range(9)],
+                               "__len__": lambda self: 9})()
+    check_against_drives(index_path, [drive])            # the file as written passes
+    path = tmp_path / "out" / "a" / "absences.jsonl"
+    if content is None:
+        path.unlink()
+    else:
+        path.write_text(content)
+    with pytest.raises(LabelFileError, match=message):
+        check_against_drives(index_path, [drive])
+
+
 class Store:
     drives = [SimpleNamespace(truth=None)]
 
@@ -136,6 +176,43 @@ def test_absence_views_carry_their_negatives_only_and_follow_the_mirror():
     # crops anywhere: the view's brightness (the frame's bright left half, or the mirror's right
     # half) varies from view to view
     assert x.numpy()[a].mean(axis=(1, 2, 3)).std() > 0.1
+
+
+def test_an_absence_view_mirrors_its_pixels_with_its_classes():
+    # the frame's left half is bright: a crop's brightness says where it lies in the frame the
+    # sampler cut it from, so a mirrored class list must come with mirrored pixels
+    s, rng = sampler(0.5), np.random.default_rng(1)
+    kinds = set()
+    for _ in range(40):
+        pixels, view, _, _ = s._absence_view(rng)
+        mirrored = view.targets["ml"].tolist() == [-1, -1, 0]
+        assert mirrored or view.targets["ml"].tolist() == [-1, 0, -1]
+        cols = np.arange(view.x0, view.x0 + view.size)
+        bright = (cols >= 628 - 628 // 2) if mirrored else (cols < 628 // 2)
+        assert pixels.mean() == pytest.approx(200 * bright.mean(), abs=0.5)
+        kinds.add(mirrored)
+    assert kinds == {True, False}
+
+
+class SmallStore:
+    drives = [SimpleNamespace(truth=None)]
+
+    def image(self, d, f):
+        return np.zeros((100, 160, 3), np.uint8)
+
+
+def test_the_absence_share_holds_when_negative_views_do_not_fit():
+    # N views only; the straight frame's 30x100 zone leaves no 48-pixel crop outside it, so a
+    # third of the labelled draws fail and draw again: the retry must not be a second chance
+    # for an absence view (that would give 0.2 / (1 - 0.8 / 3) = 27 % instead of 20 %)
+    examples = [Example(0, 0, PartialLabel(STRAIGHT, 80.0, 50.0, 15.0)),
+                Example(0, 1, PartialLabel(LEFT, 20.0, 50.0, 0.0)),
+                Example(0, 2, PartialLabel(RIGHT, 20.0, 50.0, 0.0))]
+    s = ViewSampler(SmallStore(), examples, view_size=48, kinds=("N",), zone_hw=(30, 100),
+                    absences=(AbsenceExample(0, 3, (STRAIGHT, RIGHT)),), absence_views=0.2)
+    _, _, kinds = s.batch(np.random.default_rng(0), 3000)
+    share = kinds.count("A") / len(kinds)
+    assert 0.17 < share < 0.23, share
 
 
 def test_absence_views_must_be_a_probability():

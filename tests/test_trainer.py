@@ -282,6 +282,9 @@ def test_absence_views_train_from_absences_jsonl_and_are_recorded(tmp_path, monk
 
     with pytest.raises(ValueError, match="has no absences-only frames"):
         train(cfg(tmp_path, "none", epochs=1, absence_views=0.5), progress=False)
+    for other in (dict(batch_size=0, full_frames=2), dict(oracle=True)):   # no views, or truth's targets
+        with pytest.raises(ValueError, match="not with --batch 0 or --oracle-truth"):
+            train(cfg(tmp_path, "none", epochs=1, absence_views=0.5, **other), progress=False)
     index = tmp_path / "labels" / "labels-index.json"
     data = json.loads(index.read_text())
     entry = data["drives"][0]

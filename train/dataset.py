@@ -318,8 +318,11 @@ class ViewSampler:
 
     def batch(self, rng, n: int):
         crops, views, outside, stats, lifts, centres = [], [], [], [], [], []
+        retry = False   # the slot's negative view did not fit: draw again, labelled
         while len(views) < n:
-            if self.absence_views and self.absences and rng.random() < self.absence_views:
+            # once per view slot: a labelled frame, or (with probability absence_views) an
+            # absences-only one; a retry keeps the slot labelled, so the share stays absence_views
+            if not retry and self.absence_views and self.absences and rng.random() < self.absence_views:
                 pixels, view, st, lift = self._absence_view(rng)
                 crops.append(np.ascontiguousarray(pixels))
                 views.append(view)
@@ -329,6 +332,7 @@ class ViewSampler:
                 if self.frame_stats:
                     stats.append(st)
                 continue
+            retry = False
             ex = self._draw_example(rng)
             img, label, extras, absent = self.store.image(ex.drive, ex.frame), ex.label, ex.extras, ex.absent
             mirrored = self.mirror and rng.random() < 0.5
@@ -346,6 +350,7 @@ class ViewSampler:
                     raise ValueError(f"no {'/'.join(self.kinds)} view fits any training frame: a negative "
                                      f"{self.size}-pixel view must avoid the {self.zone_hw[0]}x{self.zone_hw[1]} "
                                      "safe zone inside the frame; add S or P views (--views)")
+                retry = True
                 continue
             view = got[0]
             if view.kind == "S" and zone_target(view.box, img.shape[:2], label.u, label.v, self.zone_hw) < 1:

@@ -293,6 +293,10 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, overwri
         raise ValueError("--batch 0 trains on whole frames only: give --full-frames N (N >= 1)")
     if cfg.teacher and (cfg.oracle or not cfg.full_frames):
         raise ValueError("--teacher sets the targets of whole frames: give --full-frames N, and not --oracle-truth")
+    if cfg.absence_views and (frames_only or cfg.oracle):
+        # whole frames have no views to cut, and an oracle run's views take truth's targets,
+        # which an absence view has none of
+        raise ValueError("--absence-views cuts views from absences-only frames: not with --batch 0 or --oracle-truth")
     if world > 1 and cfg.full_frames:
         # two forward passes per step (views, whole frames) before one backward: not what
         # DistributedDataParallel's gradient hooks expect

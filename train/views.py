@@ -59,7 +59,7 @@ class PartialLabel:
 
 @dataclass(frozen=True)
 class View:
-    kind: str           # "S" | "P" | "N"
+    kind: str           # "S" | "P" | "N"; "A": from an absences-only frame (train/dataset.py)
     x0: int             # top-left pixel of the crop
     y0: int
     size: int

@@ -70,7 +70,8 @@ def add_arguments(p):
                         "one of them, as that drive's own frame would be (default 0: the frame's own direction)")
     p.add_argument("--absence-views", type=finite_float, default=0.0, metavar="P",
                    help="probability that a view is cut from a frame with absences only (labels from "
-                        "tracenet label --absent-unseen-turn), anywhere in it; default 0: none")
+                        "tracenet label --absent-unseen-turn), anywhere in it (not with --batch 0 or "
+                        "--oracle-truth); default 0: none")
     p.add_argument("--full-frames", type=int, default=0, metavar="N",
                    help="also N whole frames per step, trained on their frame-level directions (the "
                         "decoder's max over the full image); default 0: views only, as the paper")

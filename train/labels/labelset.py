@@ -244,8 +244,12 @@ def check_against_drives(index_path, drives) -> None:
             if now.get(name) != digest:
                 raise LabelFileError(path / INDEX_NAME if path.is_dir() else path,
                                      f"{entry['drive']}: {name} has changed since it was labelled (re-run tracenet label)")
-        for labels in [root / entry["labels"], *([root / entry["absences"]] if entry.get("absences") else [])]:
-            _check_frames(labels, entry, drive, n)
+        _check_frames(root / entry["labels"], entry, drive, n)
+        if entry.get("absences"):
+            # the trainer checks this file even when it does not train on it (no --absence-views):
+            # read it with its own checks first, so a damaged file names its line
+            read_drive_labels(root / entry["absences"], _check_absence)
+            _check_frames(root / entry["absences"], entry, drive, n)
 
 
 def _check_frames(labels, entry, drive, n) -> None:

@@ -75,7 +75,10 @@ def label_one(track: TrackLabels, camera, t_f, p_f, q_f, max_distance: float):
         # end of an earlier turn of the same class, with this one still ahead)
         on_turn = bool(np.all(cls[min(j_now, k):k + 1] == c))
         if not ok.any():
-            detail.update(turn=c, on_turn=on_turn)   # (unseen_turn_absences: late in the frame's own arc)
+            # (unseen_turn_absences: late in the frame's own arc); a turn the other way further
+            # on in the window (an S-curve) is drivable from here too, so it is never absent
+            ahead = sorted({int(x) for x in cls[k:stop]} - {c, STRAIGHT})
+            detail.update(turn=c, on_turn=on_turn, ahead=ahead)
             return None, "turn not visible", detail
         centre = uv[ok].mean(axis=0)
         nearest = int(np.argmin(np.linalg.norm(uv[ok] - centre, axis=1)))
@@ -142,7 +145,8 @@ def label_drive(tracks, camera, frame_times, frame_p, frame_q, frame_valid, max_
         if label is None:
             reasons[reason] += 1
             if unseen is not None and detail.get("on_turn"):
-                unseen.append({"frame": f, "t": float(t_f), "turn": CLASSES[detail["turn"]]})
+                unseen.append({"frame": f, "t": float(t_f), "turn": CLASSES[detail["turn"]],
+                               "ahead": [CLASSES[x] for x in detail["ahead"]]})
             continue
         labels.append({"frame": f, "t": float(t_f), **label})
     return labels, reasons
@@ -152,10 +156,11 @@ def unseen_turn_absences(unseen) -> list:
     """Absence rows for the frames `label_drive` collected as unseen on their own turn: straight
     and the other turning direction are known not to be drivable there (the truth's own-arc
     definition: a frame driving its turn lists that turn, and turns beyond the arc's exit, never
-    straight), while the turn itself has no centre in the image and stays unknown.  Measured on
-    the demo campus: docs/labels.md, "Absences where the turn is out of view"."""
+    straight), while the turn itself has no centre in the image and stays unknown.  A turn the
+    drive itself takes further on within the horizon (`ahead`: an S-curve) is not absent.
+    Measured on the demo campus: docs/labels.md, "Absences where the turn is out of view"."""
     rows = []
     for e in unseen:
-        absent = [c for c in CLASSES if c != e["turn"]]
+        absent = [c for c in CLASSES if c != e["turn"] and c not in e.get("ahead", ())]
         rows.append({"frame": e["frame"], "t": e["t"], "turn": e["turn"], "absent": absent})
     return rows
