@@ -126,7 +126,8 @@ def label_drive(tracks, camera, frame_times, frame_p, frame_q, frame_valid, max_
 
     tracks: the drive's TrackLabels, in time order.  unseen: a list to which each frame left
     unlabelled as "turn not visible" *on its own turn* is appended as {"frame", "t", "turn"
-    (class name)}: late in the arc, where the rest of the turn is beside the camera
+    (class name), "ahead" (the other turning classes the drive takes further on within the
+    horizon)}: late in the arc, where the rest of the turn is beside the camera
     (unseen_turn_absences gives them their known negatives).
     """
     reasons = Counter()
