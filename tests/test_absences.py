@@ -101,6 +101,17 @@ def test_absences_round_trip_beside_the_labels(tmp_path):
     assert [len(rows) for _, rows in read_labels(index_path)] == [1, 1, 1]   # labels unchanged
 
 
+def test_relabelling_without_absences_removes_the_earlier_file(tmp_path):
+    with_a = [{"name": "a", "drive": str(tmp_path / "a"), "frames": 20, "labels": [lab(1)],
+               "absences": [absence(2)]}]
+    write_labels(tmp_path / "out", "0", {}, 0, with_a)
+    assert (tmp_path / "out" / "a" / "absences.jsonl").is_file()
+    without = [{k: v for k, v in with_a[0].items() if k != "absences"}]
+    index_path = write_labels(tmp_path / "out", "0", {}, 0, without)
+    assert not (tmp_path / "out" / "a" / "absences.jsonl").exists()
+    assert [len(rows) for _, rows in read_absences(index_path)] == [0]
+
+
 @pytest.mark.parametrize("row, message", [
     ({"frame": 2, "t": 0.2, "turn": "straight", "absent": ["left"]}, "'turn' must be one of left, right"),
     ({"frame": 2, "t": 0.2, "turn": "left", "absent": ["left"]}, "'absent' must list"),

@@ -90,6 +90,10 @@ def write_labels(out_dir, version: str, params: dict, seed: int, drives):
             atomic_write_text(out_dir / rel_a, "".join(json.dumps({k: a[k] for k in ABSENCE_KEYS}) + "\n"
                                                        for a in d["absences"]))
             entry |= {"absences": rel_a, "absence_frames": len(d["absences"])}
+        else:
+            # one an earlier run wrote here (labelled with --absent-unseen-turn, now without)
+            # describes frames this run did not judge: the index no longer names it, so it goes
+            (out_dir / name / "absences.jsonl").unlink(missing_ok=True)
         if d.get("inputs"):  # sha256 of the drive's LABEL_INPUTS as labelled (input_hashes)
             entry["inputs"] = dict(d["inputs"])
         entries.append(entry)
