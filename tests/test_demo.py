@@ -92,3 +92,58 @@ def test_the_stage_flags_continue_unless_fresh_and_stay_out_of_the_stamp(tmp_pat
     assert command() == "--debug"
     stamp = (out / ".stages" / "down.json").read_text()
     assert '"--debug"' not in stamp and '"--quick"' not in stamp
+
+
+def test_a_stage_whose_code_changed_starts_over_and_other_files_do_not_count(tmp_path, capsys):
+    """The stamp holds a hash of the stage's Python source: a changed .py reruns the stage with its
+    replace flags (a finished run of older code is not continued), a changed non-Python file does
+    not, and neither does anything outside the stage's code."""
+    a = make_drive(tmp_path / "a")
+    out, root = tmp_path / "out", tmp_path / "src"
+    (root / "pkg" / "sub").mkdir(parents=True)
+    (root / "pkg" / "sub" / "mod.py").write_text("X = 1\n")
+    (root / "pkg" / "notes.md").write_text("a\n")
+    (root / "other.py").write_text("Y = 1\n")
+
+    def chain():
+        return [Stage("down", ["check", str(a)], [a / "images.txt"], continue_args=["--quick"],
+                      replace_args=["--debug"], code=("pkg",))]
+
+    def command():
+        line = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("[down] tracenet")]
+        return line[0].split()[-1] if line else None
+
+    run_stages(out, chain(), root=root)
+    assert command() == "--quick"
+    (root / "pkg" / "notes.md").write_text("b\n")
+    (root / "other.py").write_text("Y = 2\n")
+    assert run_stages(out, chain(), root=root)[0].skipped
+    (root / "pkg" / "sub" / "mod.py").write_text("X = 2\n")
+    capsys.readouterr()
+    redone = run_stages(out, chain(), root=root)
+    printed = capsys.readouterr().out
+    assert not redone[0].skipped and "its code changed since it ran (pkg): starting over" in printed
+    assert [ln for ln in printed.splitlines() if ln.startswith("[down] tracenet")][0].endswith("--debug")
+    assert run_stages(out, chain(), root=root)[0].skipped   # the new stamp holds the new hash
+
+
+def test_code_hash_sees_added_and_removed_modules(tmp_path):
+    from tracenet.demo import code_hash
+
+    (tmp_path / "pkg").mkdir()
+    (tmp_path / "pkg" / "a.py").write_text("A = 1\n")
+    h0 = code_hash(("pkg",), tmp_path)
+    (tmp_path / "pkg" / "b.py").write_text("")
+    h1 = code_hash(("pkg",), tmp_path)
+    (tmp_path / "pkg" / "b.py").unlink()
+    assert h0 != h1 and code_hash(("pkg",), tmp_path) == h0
+    assert code_hash(("pkg/a.py",), tmp_path) != code_hash(("pkg/gone.py",), tmp_path)
+
+
+def test_every_planned_stage_names_code_that_exists():
+    from tracenet.demo import PACKAGES_ROOT, plan
+
+    for st in plan(PACKAGES_ROOT / "runs-never-written", small=False):
+        assert st.code, st.name
+        for rel in st.code:
+            assert (PACKAGES_ROOT / rel).exists(), (st.name, rel)

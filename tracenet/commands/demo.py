@@ -5,7 +5,8 @@ HELP = "run the main job end to end on the synthetic campus and write a report"
 DESCRIPTION = ("Build the synthetic campus, infer partial labels from the demonstration drives, train TraceNet "
                "(light backbone), export and verify the ONNX model, evaluate on a held-out demonstration drive "
                "(familiar) and the test route (unfamiliar), run the daemon against the simulated drive controller "
-               "over a CAN bus, and write report.md. Resumable: finished stages are skipped; --fresh redoes all.")
+               "over a CAN bus, and write report.md. Resumable: finished stages are skipped until their command or "
+               "their Python source changes; --fresh redoes all.")
 
 
 def add_arguments(p):
