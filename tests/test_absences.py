@@ -150,6 +150,20 @@ def test_a_damaged_absences_file_fails_the_drive_check_by_name(tmp_path, content
         check_against_drives(index_path, [drive])
 
 
+@pytest.mark.parametrize("name", ["labels.jsonl", "absences.jsonl"])
+def test_a_label_file_cut_short_at_a_line_break_fails_the_drive_check(tmp_path, name):
+    index_path = write_labels(tmp_path / "out", "0", {}, 0, [{"name": "a", "drive": str(tmp_path / "a"), "frames": 9,
+                                                             "labels": [lab(1), lab(3)],
+                                                             "absences": [absence(2), absence(4)]}])
+    drive = type("Drive", (), {"root": tmp_path / "a", "frame_paths": [f"images/{i:06d}.jpg" for i in range(9)],
+                               "__len__": lambda self: 9})()
+    check_against_drives(index_path, [drive])
+    path = tmp_path / "out" / "a" / name
+    path.write_text(path.read_text().splitlines(keepends=True)[0])     # one valid row of two
+    with pytest.raises(LabelFileError, match=f"{name}: 1 rows, the index counted 2"):
+        check_against_drives(index_path, [drive])
+
+
 class Store:
     drives = [SimpleNamespace(truth=None)]
 

@@ -248,20 +248,23 @@ def check_against_drives(index_path, drives) -> None:
             if now.get(name) != digest:
                 raise LabelFileError(path / INDEX_NAME if path.is_dir() else path,
                                      f"{entry['drive']}: {name} has changed since it was labelled (re-run tracenet label)")
-        _check_frames(root / entry["labels"], entry, drive, n)
+        _check_frames(root / entry["labels"], entry, drive, n, entry.get("labelled"))
         if entry.get("absences"):
             # the trainer checks this file even when it does not train on it (no --absence-views):
             # read it with its own checks first, so a damaged file names its line
             read_drive_labels(root / entry["absences"], _check_absence)
-            _check_frames(root / entry["absences"], entry, drive, n)
+            _check_frames(root / entry["absences"], entry, drive, n, entry.get("absence_frames"))
 
 
-def _check_frames(labels, entry, drive, n) -> None:
-    """Every row of a labels / absences file names a frame of the drive, by its image."""
+def _check_frames(labels, entry, drive, n, expected=None) -> None:
+    """Every row of a labels / absences file names a frame of the drive, by its image; and there
+    are as many rows as the index counted (a copy cut short at a line break is valid JSON lines)."""
+    rows = 0
     with open(labels) as f:
         for line, raw in enumerate(f, start=1):
             if not raw.strip():
                 continue
+            rows += 1
             lab = json.loads(raw)
             frame = lab["frame"]
             if frame >= n:
@@ -270,6 +273,9 @@ def _check_frames(labels, entry, drive, n) -> None:
                 raise LabelFileError(labels, f"frame {frame} is '{lab['image']}' here and "
                                              f"'{drive.frame_paths[frame]}' in {entry['drive']} "
                                              "(re-run tracenet label)", line)
+    if expected is not None and rows != int(expected):
+        raise LabelFileError(labels, f"{rows} rows, the index counted {int(expected)} "
+                                     "(a copy cut short? re-run tracenet label)")
 
 
 def read_labels(index_path):
