@@ -164,6 +164,19 @@ def test_a_label_file_cut_short_at_a_line_break_fails_the_drive_check(tmp_path, 
         check_against_drives(index_path, [drive])
 
 
+@pytest.mark.parametrize("key, value", [("labelled", "x"), ("absence_frames", 1.5), ("labelled", True)])
+def test_an_index_count_that_is_not_a_number_names_the_index(tmp_path, key, value):
+    index_path = write_labels(tmp_path / "out", "0", {}, 0, [{"name": "a", "drive": str(tmp_path / "a"), "frames": 9,
+                                                             "labels": [lab(1)], "absences": [absence(2)]}])
+    drive = type("Drive", (), {"root": tmp_path / "a", "frame_paths": [f"images/{i:06d}.jpg" for i in range(9)],
+                               "__len__": lambda self: 9})()
+    index = json.loads(index_path.read_text())
+    index["drives"][0][key] = value
+    index_path.write_text(json.dumps(index))
+    with pytest.raises(LabelFileError, match=f"labels-index.json: .*'{key}' must be a whole number"):
+        check_against_drives(index_path, [drive])
+
+
 class Store:
     drives = [SimpleNamespace(truth=None)]
 

@@ -33,7 +33,8 @@ def test_failing_stage_stops_with_its_error(tmp_path):
     with pytest.raises(RuntimeError, match=r"stage 'check' failed \(exit 1\): error: .*nope") as e:
         run_stages(out, bad)
     assert isinstance(e.value, TraceNetError)  # the CLI prints it as an error, not "(a bug: ...)"
-    assert not (out / ".stages" / "check.json").exists()
+    import json                  # the failed stage's stamp stays pending: never taken as current
+    assert json.loads((out / ".stages" / "check.json").read_text())["pending"] is True
 
 
 @pytest.mark.parametrize("small", [True, False])
@@ -94,15 +95,15 @@ def test_the_stage_flags_continue_unless_fresh_and_stay_out_of_the_stamp(tmp_pat
     assert '"--debug"' not in stamp and '"--quick"' not in stamp
 
 
-def test_a_stage_whose_code_changed_starts_over_and_other_files_do_not_count(tmp_path, capsys):
-    """The stamp holds a hash of the stage's Python source: a changed .py reruns the stage with its
-    replace flags (a finished run of older code is not continued), a changed non-Python file does
-    not, and neither does anything outside the stage's code."""
+def test_a_stage_whose_code_changed_starts_over_and_other_code_does_not_count(tmp_path, capsys):
+    """The stamp holds a hash of the stage's source: a changed module reruns the stage with its
+    replace flags (a finished run of older code is not continued); Python's bytecode cache and
+    anything outside the stage's code do not count."""
     a = make_drive(tmp_path / "a")
     out, root = tmp_path / "out", tmp_path / "src"
     (root / "pkg" / "sub").mkdir(parents=True)
     (root / "pkg" / "sub" / "mod.py").write_text("X = 1\n")
-    (root / "pkg" / "notes.md").write_text("a\n")
+    (root / "pkg" / "__pycache__").mkdir()
     (root / "other.py").write_text("Y = 1\n")
 
     def chain():
@@ -115,7 +116,7 @@ def test_a_stage_whose_code_changed_starts_over_and_other_files_do_not_count(tmp
 
     run_stages(out, chain(), root=root)
     assert command() == "--quick"
-    (root / "pkg" / "notes.md").write_text("b\n")
+    (root / "pkg" / "__pycache__" / "mod.cpython-311.pyc").write_bytes(b"\0")
     (root / "other.py").write_text("Y = 2\n")
     assert run_stages(out, chain(), root=root)[0].skipped
     (root / "pkg" / "sub" / "mod.py").write_text("X = 2\n")
@@ -125,6 +126,78 @@ def test_a_stage_whose_code_changed_starts_over_and_other_files_do_not_count(tmp
     assert not redone[0].skipped and "its code changed since it ran (pkg): starting over" in printed
     assert [ln for ln in printed.splitlines() if ln.startswith("[down] tracenet")][0].endswith("--debug")
     assert run_stages(out, chain(), root=root)[0].skipped   # the new stamp holds the new hash
+
+
+def test_a_killed_stage_continues_only_under_the_code_it_ran(tmp_path, capsys):
+    """A stage killed mid-run leaves its pending stamp: the next run continues it (continue flags)
+    under the same code, starts over (replace flags) under changed code, and never skips it."""
+    import json
+
+    a = make_drive(tmp_path / "a")
+    out, root = tmp_path / "out", tmp_path / "src"
+    (root / "pkg").mkdir(parents=True)
+    (root / "pkg" / "mod.py").write_text("X = 1\n")
+
+    def chain():
+        return [Stage("down", ["check", str(a)], [a / "images.txt"], continue_args=["--quick"],
+                      replace_args=["--debug"], code=("pkg",))]
+
+    def flag():
+        line = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("[down] tracenet")]
+        return line[0].split()[-1] if line else None
+
+    run_stages(out, chain(), root=root)
+    stamp = out / ".stages" / "down.json"
+    finished = json.loads(stamp.read_text())
+    assert "pending" not in finished and finished["seconds"] >= 0
+    killed = {"args": finished["args"], "code": finished["code"], "pending": True}  # what a kill leaves
+    stamp.write_text(json.dumps(killed))
+    flag()
+    assert not run_stages(out, chain(), root=root)[0].skipped and flag() == "--quick"
+    stamp.write_text(json.dumps(killed))
+    (root / "pkg" / "mod.py").write_text("X = 2\n")
+    assert not run_stages(out, chain(), root=root)[0].skipped and flag() == "--debug"
+
+
+@pytest.mark.parametrize("damage", ['{"args": [', "[1, 2]", "\xff\xfe"])
+def test_a_damaged_stamp_just_reruns_the_stage(tmp_path, capsys, damage):
+    a = make_drive(tmp_path / "a")
+    out = tmp_path / "out"
+    chain = [Stage("down", ["check", str(a)], [a / "images.txt"])]
+    run_stages(out, chain)
+    (out / ".stages" / "down.json").write_bytes(damage.encode("latin-1"))
+    assert not run_stages(out, chain)[0].skipped
+    (out / ".stages" / "down.json").write_bytes(damage.encode("latin-1"))
+    assert not run_stages(out, chain, fresh=True)[0].skipped
+    assert run_stages(out, chain)[0].skipped
+
+
+def test_a_stamp_from_before_code_hashing_says_so(tmp_path, capsys):
+    import json
+
+    a = make_drive(tmp_path / "a")
+    out = tmp_path / "out"
+    chain = [Stage("down", ["check", str(a)], [a / "images.txt"], code=("tracenet/cli.py",))]
+    run_stages(out, chain)
+    stamp = out / ".stages" / "down.json"
+    old = json.loads(stamp.read_text())
+    del old["code"]
+    stamp.write_text(json.dumps(old))
+    capsys.readouterr()
+    assert not run_stages(out, chain)[0].skipped
+    assert "[down] its stamp predates code hashing: starting over" in capsys.readouterr().out
+
+
+def test_code_hash_counts_package_data_not_bytecode(tmp_path):
+    from tracenet.demo import code_hash
+
+    (tmp_path / "pkg" / "__pycache__").mkdir(parents=True)
+    (tmp_path / "pkg" / "layout.dbc").write_text("BO_ 1\n")
+    h0 = code_hash(("pkg",), tmp_path)
+    (tmp_path / "pkg" / "__pycache__" / "m.cpython-311.pyc").write_bytes(b"\0")
+    assert code_hash(("pkg",), tmp_path) == h0
+    (tmp_path / "pkg" / "layout.dbc").write_text("BO_ 2\n")
+    assert code_hash(("pkg",), tmp_path) != h0
 
 
 def test_code_hash_sees_added_and_removed_modules(tmp_path):

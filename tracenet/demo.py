@@ -3,15 +3,18 @@
     campus ─► labels ─► train ─► export ─► evaluate ─► bench ─► report.md
 
 Each stage runs the real CLI in a subprocess (what a user would type) and leaves a stamp
-(`.stages/<name>.json`) holding its command and a hash of the Python source it runs.  A stage
-whose stamp matches its command and its source, whose outputs exist, and whose upstream stages
-were not redone in this run is skipped; a stage whose source changed starts over (a checked-out
-change to the trainer must not be answered with the old model); `--fresh` redoes everything.
+(`.stages/<name>.json`) holding its command and a hash of the source it runs, written as
+*pending* before the stage starts and *finished* after it succeeded.  A stage whose finished
+stamp matches its command and its source, whose outputs exist, and whose upstream stages were
+not redone in this run is skipped; a stage whose source changed since its stamp (finished, or
+pending after a kill) starts over (a checked-out change to the trainer must not be answered
+with the old model, nor with a killed run of it continued); `--fresh` redoes everything.
 """
 from __future__ import annotations
 
 import hashlib
 import json
+import os
 import subprocess
 import sys
 import time
@@ -43,17 +46,27 @@ class Stage:
     code: tuple = ()
 
 
+# every stage runs through the CLI's parser and its shared argument types
+CLI = ("tracenet/cli.py", "tracenet/commands/__init__.py")
+
 # where the packages live: the repository in an editable install, site-packages otherwise
 PACKAGES_ROOT = Path(__file__).resolve().parent.parent
 
 
+def _source_files(base: Path) -> list:
+    """The files a package folder runs from: its modules and its data (the DBC, the C sources),
+    not the bytecode Python caches beside them."""
+    return sorted(f for f in base.rglob("*") if f.is_file() and "__pycache__" not in f.parts
+                  and f.suffix != ".pyc")
+
+
 def code_hash(paths, root: Path = PACKAGES_ROOT) -> str:
-    """sha256 over the relative names and bytes of every .py file under paths (folders or files);
-    a path that does not exist counts as its name only, so a removed module changes the hash."""
+    """sha256 over the relative names and bytes of every source file under paths (folders or
+    files); a path that does not exist counts as its name only, so a removed module changes it."""
     h = hashlib.sha256()
     for rel in sorted(paths):
         base = root / rel
-        files = sorted(base.rglob("*.py")) if base.is_dir() else [base] if base.is_file() else []
+        files = _source_files(base) if base.is_dir() else [base] if base.is_file() else []
         h.update(f"{rel}:{len(files)}\0".encode())
         for f in files:
             h.update(f"{f.relative_to(root).as_posix()}\0".encode())
@@ -84,13 +97,13 @@ def plan(out: Path, small: bool, seed: int = 0) -> list:
     return [
         Stage("campus", sim, [campus / "world.json", Path(test) / "truth.jsonl",
                               *[Path(a) / "truth.jsonl" for a in alts]],
-              code=("train/sim", "runtime", "tracenet/commands/sim.py")),
+              code=("train/sim", "runtime", *CLI, "tracenet/commands/sim.py")),
         # known negatives on the robot's own turn and just past the horizon, with the positives
         # weighed back to the 0.9 operating point (docs/benchmarks.md, "Where the truth switches")
         Stage("labels", ["label", *demos, *alts, "--out", str(labels), "--seed", str(seed),
                          "--absent-on-turn", "opposite", "--absent-beyond-horizon", "10",
                          "--absent-beyond-classes", "turns"],
-              [labels / "labels-index.json"], code=("train/labels", "runtime", "tracenet/commands/label.py")),
+              [labels / "labels-index.json"], code=("train/labels", "runtime", *CLI, "tracenet/commands/label.py")),
         Stage("train", ["train", str(labels), "--out", str(traind), "--hold-out", held_out, "--epochs",
                         str(epochs), "--steps", str(steps), "--seed", str(seed), "--quiet", "--lr", "5e-4",
                         "--backbone", "efficientnet_lite0", "--pretrained", "imagenet", "--freeze-blocks", "3",
@@ -100,21 +113,30 @@ def plan(out: Path, small: bool, seed: int = 0) -> list:
               # the trainer continues the run there when it is this one (a killed stage: same
               # options and labels) and replaces it otherwise; --fresh always starts over
               continue_args=["--resume", "--overwrite"], replace_args=["--overwrite"],
-              code=("train", "runtime", "tracenet/commands/train.py")),
+              code=("train", "runtime", *CLI, "tracenet/commands/train.py")),
         Stage("export", ["export", str(traind / "last.pt"), "--out", str(model)], [model],
-              code=("export", "train", "runtime", "tracenet/commands/export.py")),
+              code=("export", "train", "runtime", *CLI, "tracenet/commands/export.py")),
         Stage("evaluate", ["evaluate", str(traind / "last.pt"), demos[-1], test, "--out", str(out / "eval"),
                            "--quiet", "--every", "3" if small else "2"],
-              [out / "eval" / "evaluation.json"], code=("train", "runtime", "tracenet/commands/evaluate.py")),
+              [out / "eval" / "evaluation.json"], code=("train", "runtime", *CLI, "tracenet/commands/evaluate.py")),
         Stage("bench", ["bench", "--model", str(model), "--drive", test, "--out", str(out / "bench"),
                         *(["--seconds", "20"] if small else ["--seconds", "60"])],
               [out / "bench" / "bench.json"],
-              code=("runtime", "firmware_bridge", "tracenet/commands/bench.py")),
+              code=("runtime", "firmware_bridge", *CLI, "tracenet/commands/bench.py")),
     ]
 
 
 def _stamp(out: Path, stage: Stage) -> Path:
     return out / ".stages" / f"{stage.name}.json"
+
+
+def _read_stamp(path: Path):
+    """The stamp's dict, or None when there is none or it is damaged (then the stage just runs)."""
+    try:
+        old = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return None
+    return old if isinstance(old, dict) else None
 
 
 def run_stages(out: Path, stages, fresh: bool = False, python=sys.executable,
@@ -123,28 +145,36 @@ def run_stages(out: Path, stages, fresh: bool = False, python=sys.executable,
     for st in stages:
         stamp = _stamp(out, st)
         code = code_hash(st.code, root)
-        old = json.loads(stamp.read_text()) if stamp.exists() else None
-        ran_as_now = (old is not None and old.get("args") == st.args
-                      and all(Path(p).exists() for p in st.outputs))
-        code_changed = ran_as_now and old.get("code") != code
-        if not fresh and not upstream_redone and ran_as_now and not code_changed:
+        old = None if fresh else _read_stamp(stamp)
+        code_changed = old is not None and old.get("code") != code
+        current = (old is not None and not old.get("pending") and old.get("args") == st.args
+                   and not code_changed and all(Path(p).exists() for p in st.outputs))
+        if not upstream_redone and current:
             st.skipped = True
             print(f"[{st.name}] up to date, skipped", flush=True)
             continue
-        if code_changed and not fresh and not upstream_redone:
-            print(f"[{st.name}] its code changed since it ran ({', '.join(st.code)}): starting over", flush=True)
-        # a finished run of older code must not be continued: it starts over, as under --fresh
+        if code_changed and not upstream_redone:
+            why = ("its stamp predates code hashing" if old.get("code") is None
+                   else f"its code changed since it ran ({', '.join(st.code)})")
+            print(f"[{st.name}] {why}: starting over", flush=True)
+        # a run of older code, finished or killed, must not be continued: it starts over, as
+        # under --fresh
         args = [*st.args, *(st.replace_args if fresh or code_changed else st.continue_args)]
         print(f"[{st.name}] tracenet {' '.join(args)}", flush=True)
-        # the old stamp goes first: a run that fails now must not leave it vouching for outputs
-        # of an older upstream (the next run would skip this stage on it)
-        stamp.unlink(missing_ok=True)
+        # the pending stamp replaces the old one first: a run that fails now must not leave it
+        # vouching for outputs of an older upstream (the next run would skip this stage on it),
+        # and a run killed now is known to be of this code
+        stamp.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(stamp, json.dumps({"args": st.args, "code": code, "pending": True}))
         st.log = out / "logs" / f"{st.name}.log"
         st.log.parent.mkdir(parents=True, exist_ok=True)
         t0 = time.time()
         with open(st.log, "w") as log:
+            # PYTHONSAFEPATH: the child imports the packages this process hashed, not a checkout
+            # that happens to be the working directory
             proc = subprocess.Popen([python, "-m", "tracenet.cli", *args], stdout=subprocess.PIPE,
-                                    stderr=subprocess.STDOUT, text=True, bufsize=1)
+                                    stderr=subprocess.STDOUT, text=True, bufsize=1,
+                                    env={**os.environ, "PYTHONSAFEPATH": "1"})
             for line in proc.stdout:  # progress goes to the terminal and to the log
                 log.write(line)
                 if "\r" not in line:
@@ -157,7 +187,6 @@ def run_stages(out: Path, stages, fresh: bool = False, python=sys.executable,
         missing = [str(p) for p in st.outputs if not Path(p).exists()]
         if missing:
             raise StageFailed(f"stage '{st.name}' did not write {', '.join(missing)}")
-        stamp.parent.mkdir(parents=True, exist_ok=True)
         atomic_write_text(stamp, json.dumps({"args": st.args, "code": code, "seconds": st.seconds,
                                              "finished": time.time()}))
         upstream_redone = True

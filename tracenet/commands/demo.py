@@ -6,7 +6,7 @@ DESCRIPTION = ("Build the synthetic campus, infer partial labels from the demons
                "(light backbone), export and verify the ONNX model, evaluate on a held-out demonstration drive "
                "(familiar) and the test route (unfamiliar), run the daemon against the simulated drive controller "
                "over a CAN bus, and write report.md. Resumable: finished stages are skipped until their command or "
-               "their Python source changes; --fresh redoes all.")
+               "their source changes; --fresh redoes all.")
 
 
 def add_arguments(p):

@@ -248,6 +248,10 @@ def check_against_drives(index_path, drives) -> None:
             if now.get(name) != digest:
                 raise LabelFileError(path / INDEX_NAME if path.is_dir() else path,
                                      f"{entry['drive']}: {name} has changed since it was labelled (re-run tracenet label)")
+        for key in ("labelled", "absence_frames"):
+            if key in entry and (isinstance(entry[key], bool) or not isinstance(entry[key], int)):
+                raise LabelFileError(path / INDEX_NAME if path.is_dir() else path,
+                                     f"{entry['drive']}: '{key}' must be a whole number, not {entry[key]!r}")
         _check_frames(root / entry["labels"], entry, drive, n, entry.get("labelled"))
         if entry.get("absences"):
             # the trainer checks this file even when it does not train on it (no --absence-views):
