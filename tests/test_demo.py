@@ -220,3 +220,14 @@ def test_every_planned_stage_names_code_that_exists():
         assert st.code, st.name
         for rel in st.code:
             assert (PACKAGES_ROOT / rel).exists(), (st.name, rel)
+
+
+def test_stages_import_the_hashed_packages_not_the_working_directory(tmp_path, monkeypatch):
+    """A folder named like the CLI's package in the working directory must not be what a stage
+    runs: the stage would run code the stamp's hash never saw."""
+    a = make_drive(tmp_path / "a")
+    (tmp_path / "cwd" / "tracenet").mkdir(parents=True)
+    (tmp_path / "cwd" / "tracenet" / "__init__.py").write_text("raise SystemExit('imported the working directory')\n")
+    monkeypatch.chdir(tmp_path / "cwd")
+    stages = run_stages(tmp_path / "out", [Stage("check", ["check", "--quick", str(a)], [a / "images.txt"])])
+    assert not stages[0].skipped and "frames" in stages[0].log.read_text()

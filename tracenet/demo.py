@@ -130,6 +130,16 @@ def _stamp(out: Path, stage: Stage) -> Path:
     return out / ".stages" / f"{stage.name}.json"
 
 
+def _child_env() -> dict:
+    """The stages import the packages this process hashed: not a checkout that happens to be the
+    working directory (PYTHONSAFEPATH), and this source tree first when it is one (run from a
+    checkout without installing it)."""
+    env = {**os.environ, "PYTHONSAFEPATH": "1"}
+    if (PACKAGES_ROOT / "pyproject.toml").is_file():
+        env["PYTHONPATH"] = os.pathsep.join(p for p in (str(PACKAGES_ROOT), env.get("PYTHONPATH")) if p)
+    return env
+
+
 def _read_stamp(path: Path):
     """The stamp's dict, or None when there is none or it is damaged (then the stage just runs)."""
     try:
@@ -170,11 +180,8 @@ def run_stages(out: Path, stages, fresh: bool = False, python=sys.executable,
         st.log.parent.mkdir(parents=True, exist_ok=True)
         t0 = time.time()
         with open(st.log, "w") as log:
-            # PYTHONSAFEPATH: the child imports the packages this process hashed, not a checkout
-            # that happens to be the working directory
             proc = subprocess.Popen([python, "-m", "tracenet.cli", *args], stdout=subprocess.PIPE,
-                                    stderr=subprocess.STDOUT, text=True, bufsize=1,
-                                    env={**os.environ, "PYTHONSAFEPATH": "1"})
+                                    stderr=subprocess.STDOUT, text=True, bufsize=1, env=_child_env())
             for line in proc.stdout:  # progress goes to the terminal and to the log
                 log.write(line)
                 if "\r" not in line:
