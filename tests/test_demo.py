@@ -8,6 +8,19 @@ from tests.drive_factory import make_drive
 from tracenet.demo import Stage, run_stages
 
 
+def flagged(drive, code=()):
+    """One stage whose continue flag is --quick and whose replace flag is --debug: the flag a run
+    printed says which way it ran."""
+    return [Stage("down", ["check", str(drive)], [drive / "images.txt"], continue_args=["--quick"],
+                  replace_args=["--debug"], code=code)]
+
+
+def last_flag(capsys):
+    """The last argument of the `[down] tracenet ...` line printed since the last call (None: skipped)."""
+    line = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("[down] tracenet")]
+    return line[0].split()[-1] if line else None
+
+
 def stages(drive, out, quick=True):
     return [Stage("check", ["check", str(drive), *(["--quick"] if quick else [])], [drive / "poses.txt"]),
             Stage("check-again", ["check", "--quick", str(drive)], [drive / "images.txt"])]
@@ -74,23 +87,15 @@ def test_the_stage_flags_continue_unless_fresh_and_stay_out_of_the_stamp(tmp_pat
     a = make_drive(tmp_path / "a")
     out = tmp_path / "out"
 
-    def chain():
-        return [Stage("down", ["check", str(a)], [a / "images.txt"], continue_args=["--quick"],
-                      replace_args=["--debug"])]
-
-    def command():
-        line = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("[down] tracenet")]
-        return line[0].split()[-1] if line else None
-
-    run_stages(out, chain())
-    assert command() == "--quick"
-    run_stages(out, chain())
-    assert command() is None                     # current: skipped
+    run_stages(out, flagged(a))
+    assert last_flag(capsys) == "--quick"
+    run_stages(out, flagged(a))
+    assert last_flag(capsys) is None             # current: skipped
     (out / ".stages" / "down.json").unlink()     # as a run killed mid-stage leaves it
-    run_stages(out, chain())
-    assert command() == "--quick"
-    run_stages(out, chain(), fresh=True)
-    assert command() == "--debug"
+    run_stages(out, flagged(a))
+    assert last_flag(capsys) == "--quick"
+    run_stages(out, flagged(a), fresh=True)
+    assert last_flag(capsys) == "--debug"
     stamp = (out / ".stages" / "down.json").read_text()
     assert '"--debug"' not in stamp and '"--quick"' not in stamp
 
@@ -106,26 +111,18 @@ def test_a_stage_whose_code_changed_starts_over_and_other_code_does_not_count(tm
     (root / "pkg" / "__pycache__").mkdir()
     (root / "other.py").write_text("Y = 1\n")
 
-    def chain():
-        return [Stage("down", ["check", str(a)], [a / "images.txt"], continue_args=["--quick"],
-                      replace_args=["--debug"], code=("pkg",))]
-
-    def command():
-        line = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("[down] tracenet")]
-        return line[0].split()[-1] if line else None
-
-    run_stages(out, chain(), root=root)
-    assert command() == "--quick"
+    run_stages(out, flagged(a, ("pkg",)), root=root)
+    assert last_flag(capsys) == "--quick"
     (root / "pkg" / "__pycache__" / "mod.cpython-311.pyc").write_bytes(b"\0")
     (root / "other.py").write_text("Y = 2\n")
-    assert run_stages(out, chain(), root=root)[0].skipped
+    assert run_stages(out, flagged(a, ("pkg",)), root=root)[0].skipped
     (root / "pkg" / "sub" / "mod.py").write_text("X = 2\n")
     capsys.readouterr()
-    redone = run_stages(out, chain(), root=root)
+    redone = run_stages(out, flagged(a, ("pkg",)), root=root)
     printed = capsys.readouterr().out
     assert not redone[0].skipped and "its code changed since it ran (pkg): starting over" in printed
     assert [ln for ln in printed.splitlines() if ln.startswith("[down] tracenet")][0].endswith("--debug")
-    assert run_stages(out, chain(), root=root)[0].skipped   # the new stamp holds the new hash
+    assert run_stages(out, flagged(a, ("pkg",)), root=root)[0].skipped   # the new stamp holds the new hash
 
 
 def test_a_killed_stage_continues_only_under_the_code_it_ran(tmp_path, capsys):
@@ -138,25 +135,17 @@ def test_a_killed_stage_continues_only_under_the_code_it_ran(tmp_path, capsys):
     (root / "pkg").mkdir(parents=True)
     (root / "pkg" / "mod.py").write_text("X = 1\n")
 
-    def chain():
-        return [Stage("down", ["check", str(a)], [a / "images.txt"], continue_args=["--quick"],
-                      replace_args=["--debug"], code=("pkg",))]
-
-    def flag():
-        line = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("[down] tracenet")]
-        return line[0].split()[-1] if line else None
-
-    run_stages(out, chain(), root=root)
+    run_stages(out, flagged(a, ("pkg",)), root=root)
     stamp = out / ".stages" / "down.json"
     finished = json.loads(stamp.read_text())
     assert "pending" not in finished and finished["seconds"] >= 0
     killed = {"args": finished["args"], "code": finished["code"], "pending": True}  # what a kill leaves
     stamp.write_text(json.dumps(killed))
-    flag()
-    assert not run_stages(out, chain(), root=root)[0].skipped and flag() == "--quick"
+    last_flag(capsys)
+    assert not run_stages(out, flagged(a, ("pkg",)), root=root)[0].skipped and last_flag(capsys) == "--quick"
     stamp.write_text(json.dumps(killed))
     (root / "pkg" / "mod.py").write_text("X = 2\n")
-    assert not run_stages(out, chain(), root=root)[0].skipped and flag() == "--debug"
+    assert not run_stages(out, flagged(a, ("pkg",)), root=root)[0].skipped and last_flag(capsys) == "--debug"
 
 
 @pytest.mark.parametrize("damage", ['{"args": [', "[1, 2]", "\xff\xfe"])
