@@ -41,7 +41,7 @@ class Stage:
     # appended when the stage runs / when it runs under --fresh; not part of the stamp's command
     continue_args: list = field(default_factory=list)
     replace_args: list = field(default_factory=list)
-    # the source its result depends on: folders or .py files, relative to the installed packages'
+    # the source its result depends on: folders or files, relative to the installed packages'
     # root (over-inclusive on purpose: an extra rerun costs minutes, a stale result misleads)
     code: tuple = ()
 
