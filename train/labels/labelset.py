@@ -236,21 +236,22 @@ def check_against_drives(index_path, drives) -> None:
     path = Path(index_path)
     root = path if path.is_dir() else path.parent
     index = read_index(path)
+    index_file = path / INDEX_NAME if path.is_dir() else path
     for entry, drive in zip(index["drives"], drives):
         n = len(drive)
         if "frames" in entry and int(entry["frames"]) != n:
-            raise LabelFileError(path / INDEX_NAME if path.is_dir() else path,
+            raise LabelFileError(index_file,
                                  f"{entry['drive']}: labelled with {entry['frames']} frames, the drive has {n} "
                                  "now (re-run tracenet label)")
         recorded = entry.get("inputs") or {}  # indices written before 2026-12-24 have none
         now = input_hashes(drive.root) if recorded else {}
         for name, digest in recorded.items():
             if now.get(name) != digest:
-                raise LabelFileError(path / INDEX_NAME if path.is_dir() else path,
-                                     f"{entry['drive']}: {name} has changed since it was labelled (re-run tracenet label)")
+                raise LabelFileError(index_file, f"{entry['drive']}: {name} has changed since it was labelled "
+                                                 "(re-run tracenet label)")
         for key in ("labelled", "absence_frames"):
             if key in entry and (isinstance(entry[key], bool) or not isinstance(entry[key], int)):
-                raise LabelFileError(path / INDEX_NAME if path.is_dir() else path,
+                raise LabelFileError(index_file,
                                      f"{entry['drive']}: '{key}' must be a whole number, not {entry[key]!r}")
         _check_frames(root / entry["labels"], entry, drive, n, entry.get("labelled"))
         if entry.get("absences"):
@@ -277,8 +278,8 @@ def _check_frames(labels, entry, drive, n, expected=None) -> None:
                 raise LabelFileError(labels, f"frame {frame} is '{lab['image']}' here and "
                                              f"'{drive.frame_paths[frame]}' in {entry['drive']} "
                                              "(re-run tracenet label)", line)
-    if expected is not None and rows != int(expected):
-        raise LabelFileError(labels, f"{rows} rows, the index counted {int(expected)} "
+    if expected is not None and rows != expected:
+        raise LabelFileError(labels, f"{rows} rows, the index counted {expected} "
                                      "(a copy cut short? re-run tracenet label)")
 
 
